@@ -1,0 +1,42 @@
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+package_name = 'rehab_traj_planner'
+
+
+def config_data_files():
+    """Install every file under config/ into share/<pkg>/config/, keeping subfolders."""
+    by_dir = {}
+    for path in sorted(glob(os.path.join('config', '**', '*'), recursive=True)):
+        if os.path.isfile(path):
+            dest = os.path.join('share', package_name, os.path.dirname(path))
+            by_dir.setdefault(dest, []).append(path)
+    return sorted(by_dir.items())
+
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages',
+            ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ] + config_data_files(),
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='rehab_traj_planner developers',
+    maintainer_email='dev@rehab-traj-planner.local',
+    description='Patient-specific minimum-torque reaching trajectory planner '
+                'for planar rehabilitation robots (ROS 2).',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'planner_node = rehab_traj_planner.planner_node:main',
+            'mock_robot = rehab_traj_planner.mock_robot_node:main',
+        ],
+    },
+)
