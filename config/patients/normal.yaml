@@ -1,0 +1,33 @@
+# The paper's normal arm: Table 1, no passive muscle forces.
+# ROS 2 parameter file: --ros-args --params-file config/patients/normal.yaml
+rehab_traj_planner:
+  ros__parameters:
+    patient_name: normal
+    # Arm segments: Table 1 (set arm.height > 0 to derive them from de Leva 1996).
+    arm:
+      height: 0.0          # m
+      body_mass: 80.0      # kg
+      sex: male
+      length: [0.298, 0.419]      # m, shoulder-elbow, elbow-fingertip
+      mass: [2.089, 1.912]        # kg
+      com: [0.152, 0.181]         # m from the proximal joint
+      inertia: [0.0159, 0.0257]   # kg m^2 about the COM
+      damping: [0.74, 0.10, 0.10, 0.82]   # N m s, eq. (16)
+    # Order: pectoralis major, posterior deltoid, brachialis, triceps lateral head,
+    #        biceps, triceps long head.
+    muscles:
+      enabled: [false, false, false, false, false, false]
+      l0_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+      f0: [120.0, 120.0, 120.0, 120.0, 100.0, 100.0]   # N, Table 3
+      k_sh: 1.0
+    # The paper's workspace: shoulder -20..120 deg, elbow 0..135 deg (in rad).
+    range_of_motion:
+      lower: [-0.349066, 0.0]
+      upper: [2.094395, 2.356194]
+    max_joint_velocity: [6.283185, 6.283185]   # rad/s (360 deg/s)
+    assistance:
+      voluntary_capacity: [4.0, 3.0]   # N m the patient produces voluntarily
+      level: 1.0                       # share of the deficit the robot supplies
+      max_robot_torque: [15.0, 10.0]   # N m
+      forgetting_factor: 0.9           # Emken et al. (2007) f
+      adaptation_gain: 20.0            # Emken et al. (2007) g, N m/rad

@@ -1,0 +1,263 @@
+"""
+Patient profiles: arm, passive muscles, safety envelope and assistance.
+
+A profile is a flat mapping of ROS 2 parameter names to values. The same
+names are used by the planner node and by the YAML files in config/patients,
+which are ROS 2 parameter files. PARAMETERS is the one schema both use.
+"""
+
+from dataclasses import dataclass, field
+import functools
+import math
+
+import numpy as np
+
+from rehab_traj_planner.arm import arm_from_anthropometry, ArmParameters, TABLE1
+from rehab_traj_planner.muscles import N_MUSCLES, PAPER_F0, PassiveMuscles
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One patient parameter: its ROS type, default, bounds and meaning."""
+
+    name: str
+    kind: str            # 'double', 'string', 'double[]', 'bool[]'
+    default: object
+    description: str
+    size: int = 0        # array length, 0 for scalars
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    exclusive_minimum: bool = False
+
+
+_D = math.radians
+PARAMETERS = (
+    ParameterSpec('patient_name', 'string', 'normal', 'Label of this patient profile.'),
+    ParameterSpec('arm.height', 'double', 0.0,
+                  'Body height, m. 0 uses arm.length/mass/com/inertia; > 0 derives the '
+                  'segments from de Leva (1996) with arm.body_mass and arm.sex.',
+                  minimum=0.0, maximum=2.5),
+    ParameterSpec('arm.body_mass', 'double', 80.0, 'Body mass, kg (with arm.height > 0).',
+                  minimum=20.0, maximum=250.0),
+    ParameterSpec('arm.sex', 'string', 'male', "'male' or 'female' (with arm.height > 0)."),
+    ParameterSpec('arm.length', 'double[]', list(TABLE1.length),
+                  'Link lengths L1, L2 (shoulder-elbow, elbow-fingertip), m. Table 1.', 2,
+                  0.0, 1.0, True),
+    ParameterSpec('arm.mass', 'double[]', list(TABLE1.mass), 'Link masses, kg. Table 1.', 2,
+                  0.0, 50.0, True),
+    ParameterSpec('arm.com', 'double[]', list(TABLE1.com),
+                  'Centre of mass from the proximal joint, m. Table 1.', 2, 0.0, 1.0, True),
+    ParameterSpec('arm.inertia', 'double[]', list(TABLE1.inertia),
+                  'Moment of inertia about the COM, kg m^2. Table 1.', 2, 0.0, 5.0, True),
+    ParameterSpec('arm.damping', 'double[]', [0.74, 0.10, 0.10, 0.82],
+                  'Joint viscosity [b11, b12, b21, b22], N m s. Eq. (16).', 4, -10.0, 10.0),
+    ParameterSpec('muscles.enabled', 'bool[]', [False] * N_MUSCLES,
+                  'Which passive muscles are modelled: pectoralis major, posterior deltoid, '
+                  'brachialis, triceps lateral head, biceps, triceps long head.', N_MUSCLES),
+    ParameterSpec('muscles.l0_scale', 'double[]', [1.0] * N_MUSCLES,
+                  'Nominal length l0 as a fraction of l0,normal (0.9 = tightness), '
+                  'same muscle order.', N_MUSCLES, 0.0, 2.0, True),
+    ParameterSpec('muscles.f0', 'double[]', list(PAPER_F0),
+                  'Nominal passive force F0 of eq. (12), N, same muscle order. Table 3.',
+                  N_MUSCLES, 0.0, 5000.0),
+    ParameterSpec('muscles.k_sh', 'double', 1.0, 'Shape factor K_sh of eq. (12). Table 2.',
+                  minimum=0.0, maximum=20.0, exclusive_minimum=True),
+    ParameterSpec('range_of_motion.lower', 'double[]', [_D(-20.0), 0.0],
+                  'Lowest shoulder and elbow angle this patient may reach, rad.', 2,
+                  -math.pi, math.pi),
+    ParameterSpec('range_of_motion.upper', 'double[]', [_D(120.0), _D(135.0)],
+                  'Highest shoulder and elbow angle this patient may reach, rad.', 2,
+                  -math.pi, math.pi),
+    ParameterSpec('max_joint_velocity', 'double[]', [2.0 * math.pi, 2.0 * math.pi],
+                  'Largest joint speed a plan may command, rad/s.', 2, 0.0, 50.0, True),
+    ParameterSpec('assistance.voluntary_capacity', 'double[]', [4.0, 3.0],
+                  'Torque the patient can produce voluntarily at shoulder and elbow, N m.', 2,
+                  0.0, 200.0),
+    ParameterSpec('assistance.level', 'double', 1.0,
+                  'Share of the torque deficit the robot supplies, 0..1.',
+                  minimum=0.0, maximum=1.0),
+    ParameterSpec('assistance.max_robot_torque', 'double[]', [15.0, 10.0],
+                  "Robot's torque limit at shoulder and elbow, N m.", 2, 0.0, 500.0, True),
+    ParameterSpec('assistance.forgetting_factor', 'double', 0.9,
+                  'Emken et al. (2007) forgetting factor f of u_{k+1} = f u_k + g e_k, < 1.',
+                  minimum=0.0, maximum=1.0),
+    ParameterSpec('assistance.adaptation_gain', 'double', 20.0,
+                  'Emken et al. (2007) error gain g, N m per rad of tracking error.',
+                  minimum=0.0, maximum=1000.0),
+)
+PARAMETER_SPECS = {spec.name: spec for spec in PARAMETERS}
+PATIENT_GROUPS = ('arm.', 'muscles.', 'range_of_motion.', 'assistance.')
+
+
+def _is_patient_key(name):
+    return name in PARAMETER_SPECS or name.startswith(PATIENT_GROUPS)
+
+
+def _check_value(spec, value):
+    """Coerce one parameter value to its type or raise ValueError with the reason."""
+    name = spec.name
+    if spec.kind == 'string':
+        if not isinstance(value, str):
+            raise ValueError(f'{name} must be a string, got {value!r}')
+        return value
+    if spec.kind == 'bool[]':
+        values = list(value) if isinstance(value, (list, tuple, np.ndarray)) else None
+        if values is None or not all(isinstance(v, (bool, np.bool_)) for v in values):
+            raise ValueError(f'{name} must be a list of {spec.size} booleans, got {value!r}')
+        if len(values) != spec.size:
+            raise ValueError(f'{name} must have {spec.size} entries, got {len(values)}')
+        return [bool(v) for v in values]
+    scalar = spec.kind == 'double'
+    values = [value] if scalar else value
+    if isinstance(values, (str, bytes)) or not isinstance(values, (list, tuple, np.ndarray)):
+        raise ValueError(f'{name} must be a list of {spec.size} numbers, got {value!r}')
+    if not all(isinstance(v, (int, float, np.floating, np.integer))
+               and not isinstance(v, (bool, np.bool_)) for v in values):
+        raise ValueError(f'{name} must be numeric, got {value!r}')
+    if not scalar and len(values) != spec.size:
+        raise ValueError(f'{name} must have {spec.size} entries, got {len(values)}')
+    out = [float(v) for v in values]
+    for i, v in enumerate(out):
+        where = name if scalar else f'{name}[{i}]'
+        if not math.isfinite(v):
+            raise ValueError(f'{where} must be finite, got {v}')
+        low_bad = v <= spec.minimum if spec.exclusive_minimum else v < spec.minimum
+        if low_bad or v > spec.maximum:
+            bound = '>' if spec.exclusive_minimum else '>='
+            raise ValueError(f'{where} = {v:g} is out of range: it must be {bound} '
+                             f'{spec.minimum:g} and <= {spec.maximum:g}')
+    return out[0] if scalar else out
+
+
+@dataclass(frozen=True)
+class Patient:
+    """A validated patient profile. Build it with patient_from_parameters()."""
+
+    name: str
+    arm: ArmParameters
+    muscles_enabled: tuple
+    l0_scale: tuple
+    f0: tuple
+    k_sh: float
+    rom_lower: np.ndarray
+    rom_upper: np.ndarray
+    max_joint_velocity: np.ndarray
+    voluntary_capacity: np.ndarray
+    assistance_level: float
+    max_robot_torque: np.ndarray
+    forgetting_factor: float
+    adaptation_gain: float
+    parameters: dict = field(repr=False, compare=False, default_factory=dict)
+
+    @functools.cached_property
+    def muscles(self):
+        """Return the enabled passive muscles, or None when none is modelled."""
+        if not any(self.muscles_enabled):
+            return None
+        return PassiveMuscles.build(self.arm, self.muscles_enabled, self.l0_scale, self.f0,
+                                    self.k_sh)
+
+    def check_posture(self, q, what='posture'):
+        """Raise ValueError if a posture lies outside this patient's range of motion."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (2,) or not np.all(np.isfinite(q)):
+            raise ValueError(f'{what} must be two finite joint angles in rad, got {q.tolist()}')
+        for i, joint in enumerate(('shoulder', 'elbow')):
+            if not (self.rom_lower[i] <= q[i] <= self.rom_upper[i]):
+                raise ValueError(
+                    f"{what}: {joint} {math.degrees(q[i]):.0f} deg is outside this patient's "
+                    f'range {math.degrees(self.rom_lower[i]):.0f}..'
+                    f'{math.degrees(self.rom_upper[i]):.0f} deg')
+
+
+def default_parameters():
+    """Return the flat parameter mapping of the paper's normal arm."""
+    return {spec.name: (list(spec.default) if isinstance(spec.default, list) else spec.default)
+            for spec in PARAMETERS}
+
+
+def patient_from_parameters(values):
+    """Validate a flat parameter mapping (missing names take defaults) into a Patient."""
+    params = default_parameters()
+    for name, value in values.items():
+        if name not in PARAMETER_SPECS:
+            if _is_patient_key(name):
+                raise ValueError(f'unknown patient parameter {name!r}')
+            continue
+        params[name] = _check_value(PARAMETER_SPECS[name], value)
+    lower = np.array(params['range_of_motion.lower'])
+    upper = np.array(params['range_of_motion.upper'])
+    for i, joint in enumerate(('shoulder', 'elbow')):
+        if lower[i] >= upper[i]:
+            raise ValueError(f'range_of_motion: {joint} lower {math.degrees(lower[i]):.1f} deg '
+                             f'must be below upper {math.degrees(upper[i]):.1f} deg')
+    if lower[1] < 0.0 or upper[1] > math.pi:
+        raise ValueError('range_of_motion: the elbow must stay within 0..180 deg (right arm)')
+    if params['assistance.forgetting_factor'] >= 1.0:
+        raise ValueError('assistance.forgetting_factor must be < 1 so old assistance fades')
+    if params['arm.height'] > 0.0:
+        arm = arm_from_anthropometry(params['arm.height'], params['arm.body_mass'],
+                                     params['arm.sex'], damping=params['arm.damping'])
+    else:
+        arm = ArmParameters(length=tuple(params['arm.length']), mass=tuple(params['arm.mass']),
+                            com=tuple(params['arm.com']), inertia=tuple(params['arm.inertia']),
+                            damping=tuple(params['arm.damping']))
+    return Patient(
+        name=params['patient_name'], arm=arm,
+        muscles_enabled=tuple(params['muscles.enabled']),
+        l0_scale=tuple(params['muscles.l0_scale']), f0=tuple(params['muscles.f0']),
+        k_sh=params['muscles.k_sh'], rom_lower=lower, rom_upper=upper,
+        max_joint_velocity=np.array(params['max_joint_velocity']),
+        voluntary_capacity=np.array(params['assistance.voluntary_capacity']),
+        assistance_level=params['assistance.level'],
+        max_robot_torque=np.array(params['assistance.max_robot_torque']),
+        forgetting_factor=params['assistance.forgetting_factor'],
+        adaptation_gain=params['assistance.adaptation_gain'], parameters=params)
+
+
+def flatten_parameters(tree, prefix=''):
+    """Flatten nested YAML mappings into dotted ROS 2 parameter names."""
+    flat = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(flatten_parameters(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def read_parameter_file(path, node_name='rehab_traj_planner'):
+    """Read the flat parameters of one node from a ROS 2 parameter file."""
+    import yaml
+    try:
+        with open(path, encoding='utf-8') as stream:
+            document = yaml.safe_load(stream)
+    except OSError as err:
+        raise ValueError(f'cannot read patient file {path}: {err.strerror}') from None
+    except yaml.YAMLError as err:
+        raise ValueError(f'patient file {path} is not valid YAML: {err}') from None
+    if not isinstance(document, dict):
+        raise ValueError(f'patient file {path} is not a ROS 2 parameter file')
+    for key in (node_name, '/' + node_name, '/**'):
+        section = document.get(key)
+        if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
+            return flatten_parameters(section['ros__parameters'])
+    raise ValueError(f"patient file {path} has no '{node_name}: ros__parameters:' (or '/**') "
+                     'section')
+
+
+def load_patient(yaml_path):
+    """Load a patient profile from a ROS 2 parameter file (config/patients/*.yaml)."""
+    params = read_parameter_file(yaml_path)
+    try:
+        return patient_from_parameters(params)
+    except ValueError as err:
+        raise ValueError(f'{yaml_path}: {err}') from None
+
+
+NORMAL = patient_from_parameters({})
+FLEXOR_TIGHTNESS = patient_from_parameters({
+    'patient_name': 'flexor_tightness',
+    'muscles.enabled': [True, False, True, False, True, False],
+    'muscles.l0_scale': [0.9, 1.0, 0.9, 1.0, 0.9, 1.0]})
