@@ -1,4 +1,5 @@
-"""Trajectory evaluation metrics of the seed paper, section 2.4 (eqs. 25-26, Fig. 4).
+"""
+Trajectory evaluation metrics of the seed paper, section 2.4 (eqs. 25-26, Fig. 4).
 
 All quantities are in SI units (metres, seconds, m/s, m^2).
 
@@ -125,19 +126,26 @@ def _as_profile(t, v) -> Tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------
 
 def chord_coordinates(hand) -> Tuple[np.ndarray, np.ndarray, float]:
-    """Express a path in the chord frame of its start and end points.
+    """
+    Express a path in the chord frame of its start and end points.
 
-    Args:
-        hand: (n, 2) hand path in metres.
+    Parameters
+    ----------
+    hand
+        (n, 2) hand path in metres.
 
-    Returns:
-        ``(s, d, h)``: abscissa ``s`` of each point along the unit chord vector
+    Returns
+    -------
+    (s, d, h)
+        Abscissa ``s`` of each point along the unit chord vector
         u = (end - start) / h (s = 0 at the start, s = h at the end), signed
         perpendicular distance ``d`` to the line through start and end (positive
         to the LEFT of start -> end), and the chord length ``h``.
 
-    Raises:
-        ValueError: on bad shape, non-finite values or start == end.
+    Raises
+    ------
+    ValueError
+        On bad shape, non-finite values or start == end.
 
     """
     p = _as_path(hand)
@@ -185,7 +193,8 @@ def _mid_offset(s: np.ndarray, d: np.ndarray, h: float) -> float:
 
 
 def medium_curvature(hand) -> float:
-    """Return MdC, the path-to-line distance at half the chord (m).
+    """
+    Return MdC, the path-to-line distance at half the chord (m).
 
     The path offset is taken where the path crosses the perpendicular bisector
     of the chord (chord abscissa h/2), interpolated linearly between the two
@@ -209,14 +218,18 @@ def _tc_chord(s: np.ndarray, d: np.ndarray) -> float:
 
 
 def total_curvature(hand, tc_method: str = 'chord') -> float:
-    """Return TC, the mean perpendicular distance to the start-end line (m).
+    """
+    Return TC, the mean perpendicular distance to the start-end line (m).
 
-    Args:
-        hand: (n, 2) hand path in metres.
-        tc_method: ``'chord'`` (default) averages |d| over the chord abscissa,
-            ``integral(|d| |ds|) / integral(|ds|)``, exact for the polyline and
-            independent of the temporal sampling; ``'samples'`` is the plain
-            mean of |d| over the sample points.
+    Parameters
+    ----------
+    hand
+        (n, 2) hand path in metres.
+    tc_method
+        ``'chord'`` (default) averages |d| over the chord abscissa,
+        ``integral(|d| |ds|) / integral(|ds|)``, exact for the polyline and
+        independent of the temporal sampling; ``'samples'`` is the plain
+        mean of |d| over the sample points.
 
     """
     if tc_method not in _TC_METHODS:
@@ -228,7 +241,8 @@ def total_curvature(hand, tc_method: str = 'chord') -> float:
 
 
 def whole_deviation(hand) -> float:
-    """Return W, the signed path-chord area (m^2), positive if curved to the right.
+    """
+    Return W, the signed path-chord area (m^2), positive if curved to the right.
 
     Shoelace formula on the closed polygon path + chord back to the start (the
     closing edge contributes nothing in coordinates relative to the start).  In
@@ -242,14 +256,21 @@ def whole_deviation(hand) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class CurvatureIndices:
-    """Curvature indices of a hand path (section 2.4, Fig. 4a-e).
+    """
+    Curvature indices of a hand path (section 2.4, Fig. 4a-e).
 
-    Attributes:
-        nc: normal curvature, path length / chord (dimensionless, eq. 25).
-        mxc: maximum distance to the start-end line (m).
-        mdc: distance to the start-end line at half the chord (m).
-        tc: mean distance to the start-end line (m).
-        w: signed area between path and chord, positive to the right (m^2).
+    Attributes
+    ----------
+    nc
+        normal curvature, path length / chord (dimensionless, eq. 25).
+    mxc
+        maximum distance to the start-end line (m).
+    mdc
+        distance to the start-end line at half the chord (m).
+    tc
+        mean distance to the start-end line (m).
+    w
+        signed area between path and chord, positive to the right (m^2).
 
     """
 
@@ -265,7 +286,8 @@ class CurvatureIndices:
 
 
 def curvature_indices(hand, tc_method: str = 'chord') -> CurvatureIndices:
-    """Compute NC, MxC, MdC, TC and W of a hand path in one pass.
+    """
+    Compute NC, MxC, MdC, TC and W of a hand path in one pass.
 
     See :func:`total_curvature` for ``tc_method``.
     """
@@ -297,15 +319,22 @@ def speed_from_path(t, hand) -> np.ndarray:
 
 
 def time_normalise(t, v, n: int = 101) -> Tuple[np.ndarray, np.ndarray]:
-    """Resample a speed profile on normalised time 0..1 by linear interpolation.
+    """
+    Resample a speed profile on normalised time 0..1 by linear interpolation.
 
-    Args:
-        t: strictly increasing sample times (s).
-        v: speed samples (m/s), same length as ``t``.
-        n: number of output points (>= 2), uniformly spaced on [0, 1].
+    Parameters
+    ----------
+    t
+        strictly increasing sample times (s).
+    v
+        speed samples (m/s), same length as ``t``.
+    n
+        number of output points (>= 2), uniformly spaced on [0, 1].
 
-    Returns:
-        ``(tau, v_n)``: the normalised time grid and the resampled speeds.
+    Returns
+    -------
+    (tau, v_n)
+        The normalised time grid and the resampled speeds.
 
     """
     if int(n) != n or n < 2:
@@ -322,7 +351,8 @@ def _trapezoid(y: np.ndarray, x: np.ndarray) -> float:
 
 
 def similarity_index_normalised(tau, v1, v2) -> float:
-    """Return SI of two profiles sampled on the same normalised time grid.
+    """
+    Return SI of two profiles sampled on the same normalised time grid.
 
     SI = integral(min(v1, v2)) / integral(max(v1, v2)) (Fig. 4f).  The
     crossings of the two piecewise-linear profiles are inserted into the grid,
@@ -352,22 +382,30 @@ def similarity_index_normalised(tau, v1, v2) -> float:
 
 def similarity_index(t1, v1, t2, v2, normalise_amplitude: bool = False,
                      n: Optional[int] = None) -> float:
-    """Return the similarity index SI of two speed profiles (Fig. 4f), in [0, 1].
+    """
+    Return the similarity index SI of two speed profiles (Fig. 4f), in [0, 1].
 
     Both profiles are time-normalised to 0..1 (they may have different
     durations and sample counts); SI is the area of their intersection
     (pointwise min) over the area of their union (pointwise max), SI = 1 - DI.
 
-    Args:
-        t1: sample times of the first profile (s), strictly increasing.
-        v1: first speed profile (m/s), non-negative.
-        t2: sample times of the second profile (s), strictly increasing.
-        v2: second speed profile (m/s), non-negative.
-        normalise_amplitude: if True, divide each profile by its own peak
-            before comparing (the paper normalises duration and profile).
-        n: if None (default) the union of both normalised sample grids is
-            used, which is exact for the piecewise-linear profiles; otherwise
-            both profiles are resampled on ``n`` uniform points.
+    Parameters
+    ----------
+    t1
+        sample times of the first profile (s), strictly increasing.
+    v1
+        first speed profile (m/s), non-negative.
+    t2
+        sample times of the second profile (s), strictly increasing.
+    v2
+        second speed profile (m/s), non-negative.
+    normalise_amplitude
+        if True, divide each profile by its own peak
+        before comparing (the paper normalises duration and profile).
+    n
+        if None (default) the union of both normalised sample grids is
+        used, which is exact for the piecewise-linear profiles; otherwise
+        both profiles are resampled on ``n`` uniform points.
 
     """
     t1, a = _as_profile(t1, v1)
@@ -389,17 +427,24 @@ def similarity_index(t1, v1, t2, v2, normalise_amplitude: bool = False,
 
 
 def peak_speed(t, v, refine: bool = True) -> Tuple[float, float]:
-    """Return the peak speed (m/s) and its time in % of the movement duration.
+    """
+    Return the peak speed (m/s) and its time in % of the movement duration.
 
-    Args:
-        t: strictly increasing sample times (s).
-        v: speed samples (m/s).
-        refine: if True and the peak sample is interior, fit a parabola through
-            it and its two neighbours (non-uniform spacing allowed) and return
-            the vertex; otherwise return the largest sample.
+    Parameters
+    ----------
+    t
+        strictly increasing sample times (s).
+    v
+        speed samples (m/s).
+    refine
+        if True and the peak sample is interior, fit a parabola through
+        it and its two neighbours (non-uniform spacing allowed) and return
+        the vertex; otherwise return the largest sample.
 
-    Returns:
-        ``(v_peak, peak_time_percent)`` with 0 % at ``t[0]`` and 100 % at
+    Returns
+    -------
+    (v_peak, peak_time_percent)
+        Peak speed (m/s) and its time in %, with 0 % at ``t[0]`` and 100 % at
         ``t[-1]``.
 
     """
@@ -474,17 +519,27 @@ def regression_slope(x, y) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class TrajectoryMetrics:
-    """Section 2.4 / Fig. 8 metrics of one reaching movement.
+    """
+    Section 2.4 / Fig. 8 metrics of one reaching movement.
 
-    Attributes:
-        nc: normal curvature (eq. 25), dimensionless.
-        mxc: maximum distance to the start-end line (m).
-        mdc: distance to the start-end line at half the chord (m).
-        tc: mean distance to the start-end line, chord-averaged (m).
-        w: signed path-chord area, positive to the right (m^2).
-        peak_speed: peak tangential speed (m/s).
-        peak_time_percent: time of peak speed in % of the duration.
-        mean_speed: time-averaged speed (m/s).
+    Attributes
+    ----------
+    nc
+        normal curvature (eq. 25), dimensionless.
+    mxc
+        maximum distance to the start-end line (m).
+    mdc
+        distance to the start-end line at half the chord (m).
+    tc
+        mean distance to the start-end line, chord-averaged (m).
+    w
+        signed path-chord area, positive to the right (m^2).
+    peak_speed
+        peak tangential speed (m/s).
+    peak_time_percent
+        time of peak speed in % of the duration.
+    mean_speed
+        time-averaged speed (m/s).
 
     """
 
@@ -503,14 +558,20 @@ class TrajectoryMetrics:
 
 
 def trajectory_metrics(t, hand, speed=None, tc_method: str = 'chord') -> TrajectoryMetrics:
-    """Compute the curvature indices and speed metrics of one movement.
+    """
+    Compute the curvature indices and speed metrics of one movement.
 
-    Args:
-        t: strictly increasing sample times (s).
-        hand: (n, 2) hand path (m) sampled at ``t``.
-        speed: tangential speed (m/s) at ``t``; if None it is estimated from
-            ``hand`` by finite differences (eq. 24).
-        tc_method: TC definition, see :func:`total_curvature`.
+    Parameters
+    ----------
+    t
+        strictly increasing sample times (s).
+    hand
+        (n, 2) hand path (m) sampled at ``t``.
+    speed
+        tangential speed (m/s) at ``t``; if None it is estimated from
+        ``hand`` by finite differences (eq. 24).
+    tc_method
+        TC definition, see :func:`total_curvature`.
 
     """
     p = _as_path(hand)

@@ -52,7 +52,7 @@ def _skewed(tau):
 
 def _quad_si(f, g, points=None):
     """Compute SI of f and g on [0, 1] independently with scipy quad."""
-    kw = dict(points=points, limit=200, epsabs=1e-13, epsrel=1e-12)
+    kw = {'points': points, 'limit': 200, 'epsabs': 1e-13, 'epsrel': 1e-12}
     inter = integrate.quad(lambda x: min(f(x), g(x)), 0.0, 1.0, **kw)[0]
     union = integrate.quad(lambda x: max(f(x), g(x)), 0.0, 1.0, **kw)[0]
     return inter / union

@@ -1,0 +1,186 @@
+"""plan_reach: the planner's one entry point for scripts, the CLI and the ROS node."""
+
+from dataclasses import dataclass, field
+import math
+import time
+
+import numpy as np
+
+from rehab_traj_planner.dynamics import inverse_dynamics
+from rehab_traj_planner.kinematics import forward_kinematics, hand_speed, UnreachableError
+from rehab_traj_planner.metrics import trajectory_metrics
+from rehab_traj_planner.patient import NORMAL, Patient
+from rehab_traj_planner.problem import COSTS, minimum_jerk_motion, ReachProblem
+from rehab_traj_planner.solvers.fast import solve_fast
+
+SOLVERS = ('fast', 'gradient')
+MAX_RATE = 10000.0
+ROM_SLACK = 1e-9   # rad; round-off allowed at the range-of-motion boundary
+
+
+class PlanningError(RuntimeError):
+    """No safe plan: the solver did not converge or the plan leaves the safety envelope."""
+
+
+@dataclass
+class Plan:
+    """A planned reach sampled at ``rate`` Hz; SI units, radians (REP 103)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    hand: np.ndarray
+    speed: np.ndarray
+    cost: float
+    iterations: int
+    converged: bool
+    solve_time: float
+    metrics: object
+    solver: str
+    cost_name: str
+    duration: float
+    start: np.ndarray
+    goal: np.ndarray
+    patient_name: str
+    message: str = ''
+    history: list = field(default_factory=list, repr=False)
+    evaluate: object = field(default=None, repr=False)
+    patient: object = field(default=None, repr=False)
+
+    def torque_at(self, t):
+        """Return the plan's joint torque at any times in [0, duration] (eq. 3), N m."""
+        q, qd, qdd = self.evaluate(np.atleast_1d(np.asarray(t, dtype=float)))
+        return inverse_dynamics(self.patient.arm, q, qd, qdd, self.patient.muscles)
+
+    def as_dict(self):
+        """Return a JSON-ready dict of every field in SI units."""
+        out = {name: getattr(self, name).tolist()
+               for name in ('t', 'q', 'qd', 'qdd', 'tau', 'hand', 'speed', 'start', 'goal')}
+        out.update(cost=self.cost, iterations=self.iterations, converged=self.converged,
+                   solve_time=self.solve_time, solver=self.solver, cost_name=self.cost_name,
+                   duration=self.duration, patient=self.patient_name, message=self.message,
+                   metrics=self.metrics.as_dict())
+        return out
+
+
+def sample_times(duration, rate):
+    """Return sample times every 1/rate s from 0, the last one exactly at ``duration``."""
+    n = int(math.floor(duration * rate + 1e-9))
+    t = np.arange(n + 1) / rate
+    if duration - t[-1] < 0.5 / rate and n > 0:
+        t[-1] = duration
+    else:
+        t = np.append(t, duration)
+    return t
+
+
+def _posture(value, name):
+    try:
+        q = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be two joint angles in rad, got {value!r}') from None
+    if q.shape != (2,) or not np.all(np.isfinite(q)):
+        raise ValueError(f'{name} must be two finite joint angles in rad, got {value!r}')
+    return q
+
+
+def _check_envelope(patient, q, qd):
+    """Raise PlanningError if any sample leaves the range of motion or speed limit."""
+    joints = ('shoulder', 'elbow')
+    for bound, sign, word in ((patient.rom_lower, -1.0, 'below'),
+                              (patient.rom_upper, 1.0, 'above')):
+        excess = sign * (q - bound)
+        worst = np.unravel_index(np.argmax(excess), excess.shape)
+        if excess[worst] > ROM_SLACK:
+            raise PlanningError(
+                f'the plan takes the {joints[worst[1]]} to {math.degrees(q[worst]):.1f} deg, '
+                f"{word} this patient's range {math.degrees(patient.rom_lower[worst[1]]):.0f}.."
+                f'{math.degrees(patient.rom_upper[worst[1]]):.0f} deg')
+    peak = np.max(np.abs(qd), axis=0)
+    for j in range(2):
+        if peak[j] > patient.max_joint_velocity[j]:
+            raise PlanningError(
+                f'the plan needs {joints[j]} speed {math.degrees(peak[j]):.0f} deg/s, above this '
+                f"patient's limit {math.degrees(patient.max_joint_velocity[j]):.0f} deg/s: "
+                'give the reach more time')
+
+
+def _jerk_solution(problem):
+    """Return the minimum-jerk hand path (Flash & Hogan 1985, eq. 21) as a joint motion."""
+    def evaluate(t):
+        q, qd, qdd, _ = minimum_jerk_motion(problem, np.atleast_1d(t))
+        return q, qd, qdd
+    try:
+        evaluate(np.linspace(0.0, problem.duration, 201))
+    except UnreachableError as err:
+        raise PlanningError(f'the straight minimum-jerk hand line leaves the workspace: {err}') \
+            from None
+    hand = forward_kinematics(problem.arm, np.stack((problem.start, problem.goal)))
+    # int |x'''|^2 dt of eq. (21) is 720 |xf - x0|^2 / tf^5.
+    cost = 720.0 * float(np.sum((hand[1] - hand[0]) ** 2)) / problem.duration ** 5
+    return evaluate, cost, 0, 'closed form'
+
+
+def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque', rate=100.0):
+    """
+    Plan a rest-to-rest reach from ``start`` to ``goal`` (rad) in ``duration`` s.
+
+    ``patient`` comes from load_patient(); None is the Table 1 arm with no
+    muscles. ``solver`` is 'fast' or 'gradient' (the paper's, Appendix B);
+    ``cost`` is 'torque' (eq. 22), 'torque_change' or 'jerk'. Raises
+    ValueError for bad arguments and PlanningError when no safe plan exists.
+    """
+    start, goal = _posture(start, 'start'), _posture(goal, 'goal')
+    patient = NORMAL if patient is None else patient
+    if not isinstance(patient, Patient):
+        raise ValueError('patient must come from load_patient() (or be None)')
+    try:
+        duration = float(duration)
+        rate = float(rate)
+    except (TypeError, ValueError):
+        raise ValueError('duration and rate must be numbers (s and Hz)') from None
+    if not (math.isfinite(duration) and 0.05 <= duration <= 20.0):
+        raise ValueError(f'duration must be between 0.05 and 20 s, got {duration}')
+    if not (math.isfinite(rate) and 1.0 / duration <= rate <= MAX_RATE):
+        raise ValueError(f'rate must be between 1/duration and {MAX_RATE:.0f} Hz, got {rate}')
+    if solver not in SOLVERS:
+        raise ValueError(f'solver must be one of {", ".join(SOLVERS)}, got {solver!r}')
+    if cost not in COSTS:
+        raise ValueError(f'cost must be one of {", ".join(COSTS)}, got {cost!r}')
+    patient.check_posture(start, 'start')
+    patient.check_posture(goal, 'goal')
+    if np.allclose(start, goal, atol=1e-9):
+        raise ValueError('start and goal are the same posture: there is nothing to plan')
+    problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
+                           patient.rom_lower, patient.rom_upper, cost)
+    t = sample_times(duration, rate)
+    began = time.perf_counter()
+    if cost == 'jerk':
+        evaluate, value, iterations, message = _jerk_solution(problem)
+        history = []
+    else:
+        if solver == 'fast':
+            solution = solve_fast(problem, check_times=t)
+        else:
+            from rehab_traj_planner.solvers.gradient import solve_gradient
+            solution = solve_gradient(problem)
+        if not solution.converged:
+            raise PlanningError(f'the {solver} solver did not converge: {solution.message}')
+        evaluate, value = solution.evaluate, solution.cost
+        iterations, message, history = solution.iterations, solution.message, solution.history
+    solve_time = time.perf_counter() - began
+    q, qd, qdd = evaluate(t)
+    # Exact rest at the ends, as a trajectory controller requires.
+    q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
+    _check_envelope(patient, q, qd)
+    q = np.clip(q, patient.rom_lower, patient.rom_upper)
+    tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
+    hand = forward_kinematics(patient.arm, q)
+    speed = hand_speed(patient.arm, q, qd)
+    return Plan(t=t, q=q, qd=qd, qdd=qdd, tau=tau, hand=hand, speed=speed, cost=float(value),
+                iterations=int(iterations), converged=True, solve_time=solve_time,
+                metrics=trajectory_metrics(t, hand, speed), solver=solver, cost_name=cost,
+                duration=duration, start=start, goal=goal, patient_name=patient.name,
+                message=message, history=history, evaluate=evaluate, patient=patient)

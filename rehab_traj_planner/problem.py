@@ -1,0 +1,103 @@
+"""The rest-to-rest reaching problem shared by every solver (Appendix A)."""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from rehab_traj_planner.dynamics import inverse_dynamics
+from rehab_traj_planner.kinematics import forward_kinematics, joint_motion_from_hand
+
+COSTS = ('torque', 'torque_change', 'jerk')
+
+
+@dataclass(frozen=True)
+class ReachProblem:
+    """
+    Move from ``start`` to ``goal`` (rad) in ``duration`` s, at rest at both ends.
+
+    ``muscles`` is a PassiveMuscles or None; the range of motion
+    [rom_lower, rom_upper] (rad) is a hard constraint on the path.
+    """
+
+    start: np.ndarray
+    goal: np.ndarray
+    duration: float
+    arm: object
+    muscles: object = None
+    rom_lower: np.ndarray = None
+    rom_upper: np.ndarray = None
+    cost: str = 'torque'
+
+    def __post_init__(self):
+        """Check the problem's numbers."""
+        for name in ('start', 'goal'):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != (2,) or not np.all(np.isfinite(value)):
+                raise ValueError(f'{name} must be two finite joint angles in rad')
+            object.__setattr__(self, name, value)
+        if not (math.isfinite(self.duration) and self.duration > 0.0):
+            raise ValueError(f'duration must be a positive number of seconds, got {self.duration}')
+        if self.cost not in COSTS:
+            raise ValueError(f'cost must be one of {", ".join(COSTS)}, got {self.cost!r}')
+        lower = np.full(2, -np.inf) if self.rom_lower is None else np.asarray(self.rom_lower)
+        upper = np.full(2, np.inf) if self.rom_upper is None else np.asarray(self.rom_upper)
+        object.__setattr__(self, 'rom_lower', np.asarray(lower, dtype=float))
+        object.__setattr__(self, 'rom_upper', np.asarray(upper, dtype=float))
+
+    @property
+    def muscles_active(self):
+        """Tell whether passive muscle forces act."""
+        return self.muscles is not None and self.muscles.active
+
+    def torque(self, q, qd, qdd):
+        """Return the joint torque of a motion, eq. (3)."""
+        return inverse_dynamics(self.arm, q, qd, qdd, self.muscles)
+
+
+def minimum_jerk_profile(t, duration):
+    """Return eq. (21)'s s(T) = 10T^3 - 15T^4 + 6T^5 and its two time derivatives."""
+    tt = np.clip(np.asarray(t, dtype=float) / duration, 0.0, 1.0)
+    s = tt ** 3 * (10.0 + tt * (-15.0 + 6.0 * tt))
+    sd = 30.0 * tt ** 2 * (1.0 - tt) ** 2 / duration
+    sdd = 60.0 * tt * (1.0 - tt) * (1.0 - 2.0 * tt) / duration ** 2
+    return s, sd, sdd
+
+
+def minimum_jerk_hand_path(problem, t):
+    """Return the straight minimum-jerk hand path of eq. (21): position, velocity, acceleration."""
+    hand0, handf = forward_kinematics(problem.arm, np.stack((problem.start, problem.goal)))
+    s, sd, sdd = minimum_jerk_profile(t, problem.duration)
+    step = handf - hand0
+    return hand0 + s[:, None] * step, sd[:, None] * step, sdd[:, None] * step
+
+
+def minimum_jerk_motion(problem, t):
+    """
+    Return the joint motion and torque of the minimum-jerk hand path (the initial guess).
+
+    Raises UnreachableError when the straight hand line leaves the workspace.
+    """
+    t = np.asarray(t, dtype=float)
+    q, qd, qdd = joint_motion_from_hand(problem.arm, *minimum_jerk_hand_path(problem, t))
+    # IK picks th1 in (-pi, pi]; keep the path continuous with the start posture.
+    q[:, 0] += 2.0 * math.pi * np.round((problem.start[0] - q[0, 0]) / (2.0 * math.pi))
+    q[:, 0] = np.unwrap(q[:, 0])
+    return q, qd, qdd, problem.torque(q, qd, qdd)
+
+
+@dataclass
+class JointSolution:
+    """
+    What a solver returns: a joint motion that can be sampled at any time.
+
+    ``evaluate(t)`` returns q, qd, qdd at times t in [0, duration].
+    ``history`` holds per-iteration records for convergence plots.
+    """
+
+    evaluate: object
+    cost: float
+    iterations: int
+    converged: bool
+    message: str
+    history: list

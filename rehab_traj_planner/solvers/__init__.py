@@ -1,0 +1,1 @@
+"""Solvers of the minimum-cost reaching problem: 'fast' (default) and 'gradient' (the paper's)."""

@@ -1,0 +1,172 @@
+"""The fast minimum-cost solver and plan_reach: optimality, dynamics and the safety envelope."""
+
+import math
+
+import numpy as np
+import pytest
+from rehab_traj_planner import plan_reach, PlanningError
+from rehab_traj_planner.dynamics import forward_dynamics, inverse_dynamics
+from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
+from rehab_traj_planner.postures import POSTURES, TABLE5_DURATIONS
+from rehab_traj_planner.problem import minimum_jerk_motion, ReachProblem
+from rehab_traj_planner.solvers.fast import solve_fast
+from scipy.integrate import simpson, solve_ivp
+
+
+def paper_plan(start, goal, patient=NORMAL, **kwargs):
+    return plan_reach(POSTURES[start], POSTURES[goal], TABLE5_DURATIONS[(start, goal)],
+                      patient=patient, **kwargs)
+
+
+def problem_of(start, goal, patient, cost='torque'):
+    return ReachProblem(POSTURES[start], POSTURES[goal], TABLE5_DURATIONS[(start, goal)],
+                        patient.arm, patient.muscles, patient.rom_lower, patient.rom_upper, cost)
+
+
+def dense_cost(patient, t, q, qd, qdd):
+    """J of eq. (22) by Simpson's rule on a dense grid: an independent quadrature."""
+    tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
+    return simpson(np.sum(tau ** 2, axis=1), x=t)
+
+
+@pytest.mark.parametrize('pairs', [(('S1', 'T1'), ('S2', 'T2'), ('S3', 'T3')),
+                                   (('S1', 'T2'), ('S2', 'T3')), (('S2', 'T1'), ('S3', 'T2'))])
+def test_shifted_reaches_have_equal_cost_on_the_normal_arm(pairs):
+    costs = [paper_plan(*pair).cost for pair in pairs]
+    assert costs == pytest.approx([costs[0]] * len(costs), rel=1e-9)
+
+
+@pytest.mark.parametrize('reach, patient', [(('S1', 'T1'), NORMAL), (('S1', 'T3'), NORMAL),
+                                            (('S1', 'T3'), FLEXOR_TIGHTNESS),
+                                            (('S3', 'T1'), FLEXOR_TIGHTNESS)])
+def test_reintegrated_dynamics_reach_the_goal(reach, patient):
+    plan = paper_plan(*reach, patient=patient)
+
+    def rhs(t, x):
+        tau = plan.torque_at(t)[0]
+        return np.concatenate((x[2:], forward_dynamics(patient.arm, x[:2], x[2:], tau,
+                                                       patient.muscles)))
+    x0 = np.concatenate((plan.start, [0.0, 0.0]))
+    sol = solve_ivp(rhs, (0.0, plan.duration), x0, method='DOP853', rtol=1e-11, atol=1e-12)
+    assert np.degrees(np.abs(sol.y[:2, -1] - plan.goal)).max() < 1e-4
+    assert np.abs(sol.y[2:, -1]).max() < 1e-5
+
+
+@pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS])
+def test_small_perturbations_never_lower_the_cost(patient):
+    plan = paper_plan('S1', 'T2', patient=patient)
+    t = np.linspace(0.0, plan.duration, 4001)
+    q, qd, qdd = plan.evaluate(t)
+    best = dense_cost(patient, t, q, qd, qdd)
+    assert best == pytest.approx(plan.cost, rel=1e-7)
+    rng = np.random.default_rng(3)
+    tf = plan.duration
+    s = t / tf
+    for _ in range(12):
+        # delta(T) = sum a_k sin(k pi T) sin(pi T)^2 keeps rest and position at both ends.
+        k = rng.integers(1, 12, size=2)
+        amp = rng.normal(scale=0.01, size=2)
+        win, dwin, ddwin = (np.sin(np.pi * s) ** 2, np.pi * np.sin(2 * np.pi * s),
+                            2 * np.pi ** 2 * np.cos(2 * np.pi * s))
+        wave = np.sin(np.pi * k * s[:, None])
+        dwave = np.pi * k * np.cos(np.pi * k * s[:, None])
+        ddwave = -(np.pi * k) ** 2 * wave
+        d0 = amp * wave * win[:, None]
+        d1 = amp * (dwave * win[:, None] + wave * dwin[:, None]) / tf
+        d2 = amp * (ddwave * win[:, None] + 2 * dwave * dwin[:, None]
+                    + wave * ddwin[:, None]) / tf ** 2
+        assert dense_cost(patient, t, q + d0, qd + d1, qdd + d2) > best
+
+
+def test_optimum_beats_the_minimum_jerk_initial_guess():
+    for patient in (NORMAL, FLEXOR_TIGHTNESS):
+        problem = problem_of('S1', 'T3', patient)
+        t = np.linspace(0.0, problem.duration, 4001)
+        q, qd, qdd, _ = minimum_jerk_motion(problem, t)
+        assert solve_fast(problem).cost < dense_cost(patient, t, q, qd, qdd)
+
+
+def test_cost_matches_a_high_resolution_solution_on_a_tight_reach():
+    problem = problem_of('S1', 'T2', FLEXOR_TIGHTNESS)
+    default, fine = solve_fast(problem), solve_fast(problem, terms=28)
+    assert default.converged and fine.converged
+    assert default.cost == pytest.approx(fine.cost, rel=1e-5)
+
+
+def test_each_cost_is_lowest_under_its_own_criterion():
+    plans = {cost: paper_plan('S1', 'T1', patient=FLEXOR_TIGHTNESS, cost=cost, rate=2000.0)
+             for cost in ('torque', 'torque_change', 'jerk')}
+
+    def criteria(plan):
+        torque = simpson(np.sum(plan.tau ** 2, axis=1), x=plan.t)
+        rate = np.gradient(plan.tau, plan.t, axis=0)
+        return torque, simpson(np.sum(rate ** 2, axis=1), x=plan.t)
+    torque_plan, change_plan = criteria(plans['torque']), criteria(plans['torque_change'])
+    jerk_plan = criteria(plans['jerk'])
+    assert torque_plan[0] < change_plan[0] and torque_plan[0] < jerk_plan[0]
+    assert change_plan[1] < torque_plan[1] and change_plan[1] < jerk_plan[1]
+    assert plans['jerk'].metrics.nc == pytest.approx(1.0, abs=1e-9)
+    assert plans['jerk'].metrics.peak_time_percent == pytest.approx(50.0, abs=0.05)
+
+
+def test_range_of_motion_constrains_the_optimum():
+    free = paper_plan('S1', 'T3')
+    assert math.degrees(free.q[:, 1].max()) > 100.0
+    limit = math.radians(100.0)
+    patient = patient_from_parameters({'range_of_motion.upper': [math.radians(120.0), limit]})
+    bound = paper_plan('S1', 'T3', patient=patient)
+    assert np.all(bound.q[:, 1] <= limit)
+    assert bound.q[:, 1].max() == pytest.approx(limit, abs=math.radians(0.01))
+    assert bound.cost > free.cost
+    # Any other feasible path costs more: shrink the unconstrained elbow excursion.
+    problem = problem_of('S1', 'T3', patient)
+    t = np.linspace(0.0, problem.duration, 4001)
+    q, qd, qdd = free.evaluate(t)
+    assert dense_cost(patient, t, q, qd, qdd) < bound.cost
+
+
+def test_start_or_goal_outside_the_range_is_an_error():
+    patient = patient_from_parameters({'range_of_motion.upper': [math.radians(100.0),
+                                                                 math.radians(135.0)]})
+    with pytest.raises(ValueError, match="start: shoulder 110 deg is outside this patient's "
+                                         'range -20..100 deg'):
+        paper_plan('S1', 'T1', patient=patient)
+
+
+def test_samples_are_at_the_rate_and_end_exactly_at_the_duration():
+    plan = plan_reach(POSTURES['S2'], POSTURES['T1'], 0.6037, rate=100.0)
+    assert plan.t[0] == 0.0 and plan.t[-1] == 0.6037
+    assert np.diff(plan.t)[:-1] == pytest.approx(0.01, abs=1e-12)
+    assert np.all(np.diff(plan.t) > 0.0)
+    assert np.array_equal(plan.q[-1], POSTURES['T1']) and np.all(plan.qd[-1] == 0.0)
+    for name in ('q', 'qd', 'qdd', 'tau', 'hand'):
+        assert getattr(plan, name).shape == (plan.t.size, 2)
+    assert plan.speed.shape == plan.t.shape and plan.converged
+
+
+def test_a_solve_that_does_not_converge_is_reported():
+    solution = solve_fast(problem_of('S1', 'T3', FLEXOR_TIGHTNESS), max_iterations=1)
+    assert not solution.converged and 'iteration limit' in solution.message
+
+
+def test_a_plan_faster_than_the_patient_may_move_is_refused():
+    slow = patient_from_parameters({'max_joint_velocity': [1.0, 1.0]})
+    with pytest.raises(PlanningError, match='above this patient.s limit 57 deg/s'):
+        paper_plan('S1', 'T3', patient=slow)
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    ({'start': [0.1]}, 'start must be two finite joint angles'),
+    ({'goal': [0.1, float('nan')]}, 'goal must be two finite'),
+    ({'duration': -1.0}, 'duration must be between'),
+    ({'rate': 0.0}, 'rate must be between'),
+    ({'solver': 'magic'}, 'solver must be one of fast, gradient'),
+    ({'cost': 'energy'}, 'cost must be one of torque, torque_change, jerk'),
+    ({'patient': 'normal.yaml'}, 'patient must come from load_patient'),
+    ({'goal': POSTURES['S1']}, 'nothing to plan'),
+])
+def test_bad_arguments_raise_value_error(kwargs, message):
+    args = {'start': POSTURES['S1'], 'goal': POSTURES['T1'], 'duration': 0.72}
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=message):
+        plan_reach(**args)
