@@ -1,0 +1,144 @@
+"""Command line: plan, field, serve, mock-robot, demo and reproduce.
+
+Angles are degrees only here, for humans; everything inside is in radians.
+"""
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from rehab_traj_planner.muscles import static_field_grid
+from rehab_traj_planner.patient import load_patient, NORMAL
+from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
+from rehab_traj_planner.postures import default_duration, parse_posture
+from rehab_traj_planner.problem import COSTS
+
+
+def _patient(path):
+    return NORMAL if path is None else load_patient(path)
+
+
+def _plan_command(args):
+    patient = _patient(args.patient)
+    start, goal = parse_posture(args.start), parse_posture(args.goal)
+    duration = args.duration
+    if duration is None:
+        duration = default_duration(start, goal, patient.arm)
+    plan = plan_reach(start, goal, duration, patient=patient, solver=args.solver,
+                      cost=args.cost, rate=args.rate)
+    if args.bag:
+        from rehab_traj_planner.bags import write_plan_bag
+        write_plan_bag(args.bag, plan)
+    if args.json:
+        json.dump(plan.as_dict(), sys.stdout)
+        sys.stdout.write('\n')
+        return
+    m = plan.metrics
+    print(f'{args.start} -> {args.goal}  patient {plan.patient_name}  solver {plan.solver}  '
+          f'cost {plan.cost_name}')
+    print(f'duration {plan.duration:.3f} s  J {plan.cost:.6g}  iterations {plan.iterations}  '
+          f'solve {plan.solve_time * 1e3:.1f} ms')
+    print(f'NC {m.nc:.4f}  MxC {m.mxc:.4f} m  MdC {m.mdc:.4f} m  TC {m.tc:.4f} m  '
+          f'W {m.w:+.5f} m^2')
+    print(f'peak speed {m.peak_speed:.3f} m/s at {m.peak_time_percent:.1f} %  '
+          f'mean speed {m.mean_speed:.3f} m/s')
+    print(f'{"t (s)":>7} {"th1 (deg)":>10} {"th2 (deg)":>10} {"x (m)":>8} {"y (m)":>8} '
+          f'{"v (m/s)":>8} {"tau1 (N m)":>11} {"tau2 (N m)":>11}')
+    step = max(1, int(round(0.05 * args.rate)))
+    rows = sorted(set(range(0, plan.t.size, step)) | {plan.t.size - 1})
+    for i in rows:
+        th = np.degrees(plan.q[i])
+        print(f'{plan.t[i]:7.3f} {th[0]:10.2f} {th[1]:10.2f} {plan.hand[i, 0]:8.3f} '
+              f'{plan.hand[i, 1]:8.3f} {plan.speed[i]:8.3f} {plan.tau[i, 0]:11.3f} '
+              f'{plan.tau[i, 1]:11.3f}')
+
+
+def _field_command(args):
+    patient = _patient(args.patient)
+    workspace = ((patient.rom_lower[0], patient.rom_upper[0]),
+                 (patient.rom_lower[1], patient.rom_upper[1]))
+    if patient.muscles is None:
+        n = (args.th1_points, args.th2_points)
+        th1 = np.linspace(*workspace[0], n[0])
+        th2 = np.linspace(*workspace[1], n[1])
+        grid = np.stack(np.meshgrid(th1, th2, indexing='ij'), axis=-1)
+        from rehab_traj_planner.kinematics import forward_kinematics
+        hand, field = forward_kinematics(patient.arm, grid), np.zeros(n)
+    else:
+        th1, th2, hand, field = static_field_grid(patient.muscles, patient.arm, workspace,
+                                                  (args.th1_points, args.th2_points))
+    if args.json:
+        json.dump({'patient': patient.name, 'th1': th1.tolist(), 'th2': th2.tolist(),
+                   'hand': hand.tolist(), 'static_field': field.tolist(), 'unit': 'N m'},
+                  sys.stdout)
+        sys.stdout.write('\n')
+        return
+    print(f'static field |tau_static| (eq. 15), N m, patient {patient.name}; '
+          f'max {field.max():.2f} N m')
+    print('th1\\th2 ' + ''.join(f'{round(math.degrees(b)):7d}' for b in th2))
+    for a, row in zip(th1, field):
+        print(f'{round(math.degrees(a)):7d} ' + ''.join(f'{v:7.2f}' for v in row))
+
+
+def _ros_command(name):
+    def run(args):
+        from rehab_traj_planner import ros_cli
+        return getattr(ros_cli, name)(args.ros_args)
+    return run
+
+
+def _reproduce_command(args):
+    from rehab_traj_planner.reproduce import reproduce
+    reproduce(args.out, quick=args.quick)
+
+
+def build_parser():
+    """Build the argument parser of ``python -m rehab_traj_planner``."""
+    parser = argparse.ArgumentParser(
+        prog='python -m rehab_traj_planner',
+        description='Patient-specific minimum-torque reaching trajectories (planar 2-link arm).')
+    sub = parser.add_subparsers(dest='command', required=True)
+    plan = sub.add_parser('plan', help='plan one reach and print it')
+    plan.add_argument('start', help="start posture: S1-S3, T1-T3 or 'th1,th2' in degrees")
+    plan.add_argument('goal', help="goal posture: S1-S3, T1-T3 or 'th1,th2' in degrees")
+    plan.add_argument('--duration', type=float, help='seconds (default: Table 5, or the '
+                      'duration law fitted to it)')
+    plan.add_argument('--patient', help='patient parameter file (default: Table 1, no muscles)')
+    plan.add_argument('--solver', choices=SOLVERS, default='fast')
+    plan.add_argument('--cost', choices=COSTS, default='torque')
+    plan.add_argument('--rate', type=float, default=100.0, help='output samples per second')
+    plan.add_argument('--json', action='store_true', help='print the plan as one JSON object')
+    plan.add_argument('--bag', help='also write the plan as a ROS 2 bag in this directory')
+    plan.set_defaults(run=_plan_command)
+    field = sub.add_parser('field', help='print the muscle static field on a workspace grid')
+    field.add_argument('--patient', help='patient parameter file')
+    field.add_argument('--json', action='store_true')
+    field.add_argument('--th1-points', type=int, default=15)
+    field.add_argument('--th2-points', type=int, default=10)
+    field.set_defaults(run=_field_command)
+    for name, func, text in (('serve', 'serve', 'run the ROS 2 planner node'),
+                             ('mock-robot', 'mock_robot', 'run the ROS 2 mock robot node'),
+                             ('demo', 'demo', 'plan and execute the paper reaches over ROS 2')):
+        ros = sub.add_parser(name, help=text)
+        ros.add_argument('ros_args', nargs=argparse.REMAINDER,
+                         help='further arguments, e.g. --ros-args --params-file FILE')
+        ros.set_defaults(run=_ros_command(func))
+    reproduce = sub.add_parser('reproduce', help="regenerate the paper's figures and tables")
+    reproduce.add_argument('--out', default='out/reproduce', help='output directory')
+    reproduce.add_argument('--quick', action='store_true', help='a reduced set, for tests')
+    reproduce.set_defaults(run=_reproduce_command)
+    return parser
+
+
+def main(argv=None):
+    """Run the command line; return the process exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        result = args.run(args)
+    except (ValueError, PlanningError) as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2 if isinstance(err, ValueError) else 1
+    return int(result or 0)
