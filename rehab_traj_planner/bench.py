@@ -1,4 +1,5 @@
-"""Benchmark (``make bench``): solver speed and accuracy on the paper's 18 reaches.
+"""
+Benchmark (``make bench``): solver speed and accuracy on the paper's 18 reaches.
 
 Prints, per reach and arm, J and iterations of both solvers, the fast solver's
 median time, its cost error against a high-resolution solution and the goal

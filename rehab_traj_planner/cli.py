@@ -1,4 +1,5 @@
-"""Command line: plan, field, serve, mock-robot, demo and reproduce.
+"""
+Command line: plan, field, serve, mock-robot, demo and reproduce.
 
 Angles are degrees only here, for humans; everything inside is in radians.
 """
