@@ -38,13 +38,15 @@ venv .venv: $(STAMP)
 
 # The editable install uses pip's default build isolation: the venv's own setuptools
 # (65.x from ensurepip, no `wheel`) cannot build a PEP 660 editable wheel, so
-# `--no-build-isolation` fails; the isolated build fetches a current setuptools instead.
+# `--no-build-isolation` fails; the isolated build takes setuptools from
+# build-constraints.txt (PIP_CONSTRAINT reaches pip's build environment).
 # Note: editable installs do not copy data_files (package.xml, resource marker, config/)
 # into .venv/share; colcon build / a regular `pip install .` do.
-$(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml $(CONFIG_FILES)
+$(STAMP): requirements.txt constraints.txt build-constraints.txt setup.py setup.cfg package.xml \
+	  $(CONFIG_FILES)
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q -r requirements.txt -c constraints.txt
-	$(PIP) install -q -c constraints.txt -e .
+	PIP_CONSTRAINT=build-constraints.txt $(PIP) install -q -c constraints.txt -e .
 	touch $@
 
 test: $(STAMP)
