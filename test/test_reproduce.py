@@ -1,0 +1,185 @@
+"""The reproduce command: figures, tables, report, and claims computed from the data."""
+
+import copy
+import csv
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+from rehab_traj_planner import reproduce as rp
+from rehab_traj_planner.cli import main
+from rehab_traj_planner.muscles import PAPER_GEOMETRY, workspace_mean_lengths
+from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL
+from scipy.signal import find_peaks
+
+PNG = b'\x89PNG\r\n\x1a\n'
+
+
+@pytest.fixture(scope='module')
+def run(tmp_path_factory):
+    """Run `python -m rehab_traj_planner reproduce --quick` once; return (dir, seconds)."""
+    out = tmp_path_factory.mktemp('reproduce')
+    began = time.perf_counter()
+    assert main(['reproduce', '--out', str(out), '--quick']) == 0
+    return out, time.perf_counter() - began
+
+
+@pytest.fixture(scope='module')
+def results():
+    """Compute the quick-mode results once (for the claim tests)."""
+    return rp.compute(quick=True)
+
+
+def _csv(path):
+    with open(path, newline='', encoding='utf-8') as stream:
+        return list(csv.DictReader(stream))
+
+
+def test_quick_mode_is_quick(run):
+    assert run[1] < 30.0
+
+
+def test_every_figure_is_a_png(run):
+    out, _ = run
+    assert len(rp.FIGURES) == 8
+    for name, _ in rp.FIGURES.values():
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG), name
+        assert len(data) > 10_000, name
+
+
+def test_every_table_exists_and_is_filled(run):
+    out, _ = run
+    l0 = _csv(out / rp.TABLES['l0'])
+    assert len(l0) == 6 and all(row['l0 normal, computed (m)'] for row in l0)
+    reaches = _csv(out / rp.TABLES['reaches'])
+    assert len(reaches) == 18
+    for row in reaches:
+        for column in ('duration (s)', 'J fast (N^2 m^2 s)', 'J min-jerk line (N^2 m^2 s)',
+                       'iterations fast', 'solve time fast (ms)', 'NC', 'MxC (m)', 'MdC (m)',
+                       'TC (m)', 'W (m^2)', 'peak time (%)', 'SI vs min-jerk (%)'):
+            assert row[column] != '', (row['reach'], column)
+    gradient = [r for r in reaches if r['J gradient (N^2 m^2 s)']]
+    assert [(r['reach'], r['arm']) for r in gradient] == [('S1-T1', 'normal')]
+    assert float(gradient[0]['J gradient (N^2 m^2 s)']) == \
+        pytest.approx(float(gradient[0]['J fast (N^2 m^2 s)']), rel=1e-4)
+    claims = _csv(out / rp.TABLES['claims'])
+    assert len(claims) == len(rp.CLAIMS)
+    for row in claims:
+        assert row['verdict'] in (rp.HOLDS, rp.FAILS)
+        assert row['claim'] and row['measured'] and row['how']
+
+
+def test_report_embeds_everything(run):
+    out, _ = run
+    report = (out / 'report.md').read_text(encoding='utf-8')
+    for name, title in rp.FIGURES.values():
+        assert f'![{title}]({name})' in report
+    for name in rp.TABLES.values():
+        assert f'({name})' in report
+    assert 'tau_muscles = -(dl/dth)^T F(l)' in report      # the sign convention
+    assert 'Table 2 is garbled' in report                   # an erratum
+    assert 'Quick mode' in report
+    assert '| Pectoralis major' in report or '| pectoralis major' in report
+    assert report.count('| S1-T1 |') == 2                     # both arms in the reach table
+    for row in _csv(out / rp.TABLES['claims']):
+        assert f"| {row['claim']} | " in report
+
+
+def test_l0_table_matches_table3(results):
+    rows = rp.l0_rows(results)
+    np.testing.assert_allclose([r['l0 normal, computed (m)'] for r in rows],
+                               rp.PAPER_L0_NORMAL, atol=6e-5)
+    np.testing.assert_allclose(results.l0_normal,
+                               workspace_mean_lengths(PAPER_GEOMETRY, NORMAL.arm.length[0]))
+
+
+def test_peak_timing_claim_recomputed_independently(run, results):
+    out, _ = run
+    normal = [r for r in _csv(out / rp.TABLES['reaches']) if r['arm'] == 'normal']
+    speed = np.array([float(r['mean speed (m/s)']) for r in normal])
+    peak = np.array([float(r['peak time (%)']) for r in normal])
+    r = np.corrcoef(speed, peak)[0, 1]
+    claim = rp.claim_peak_timing(results)
+    assert claim['values']['r'] == pytest.approx(r, abs=5e-3)
+    assert f"r(mean speed, peak time) = {claim['values']['r']:+.3f}" in claim['measured']
+    slow = peak[speed < np.median(speed) - 1e-3]
+    fast = peak[speed > np.median(speed) + 1e-3]
+    expected = rp.HOLDS if (r > 0 and slow.mean() < 50.0 < fast.mean()) else rp.FAILS
+    assert claim['verdict'] == expected
+
+
+def test_double_peak_claim_recomputed_independently(results):
+    claim = rp.claim_double_peaks(results)
+    for start, goal in rp.PARTS['C']:
+        name = rp.reach_name(start, goal)
+        v = results.reach('tightness', name).fast.speed
+        peaks, _ = find_peaks(v, prominence=rp.PEAK_PROMINENCE * v.max())
+        assert claim['values']['counts'][name] == len(peaks)
+    double = sum(claim['values']['counts'][rp.reach_name(*r)] >= 2 for r in rp.PARTS['C'])
+    assert claim['verdict'] == (rp.HOLDS if double == 3 else rp.FAILS)
+
+
+def test_field_claim_reports_our_value(results):
+    claim = rp.claim_field_max(results)
+    th = np.stack(np.meshgrid(np.radians(np.arange(-20.0, 121.0)),
+                              np.radians(np.arange(0.0, 136.0)), indexing='ij'), axis=-1)
+    ours = FLEXOR_TIGHTNESS.muscles.static_field(th).max()
+    assert claim['values']['max'] == pytest.approx(ours)
+    assert f'maximum {ours:.2f} N m' in claim['measured']
+    assert claim['verdict'] == rp.FAILS                      # ~18.5 N m, not 4.8 N m
+
+
+def _with_metrics(results, arm, name, **changes):
+    """Return a copy of ``results`` with one fast plan's metrics changed."""
+    new = copy.copy(results)
+    new.reaches = dict(results.reaches)
+    reach = results.reach(arm, name)
+    plan = dataclasses.replace(reach.fast,
+                               metrics=dataclasses.replace(reach.fast.metrics, **changes))
+    new.reaches[(arm, name)] = dataclasses.replace(reach, fast=plan)
+    return new
+
+
+def test_claims_follow_the_data(results):
+    most = rp.claim_most_curved(results)
+    assert most['verdict'] == rp.HOLDS
+    straightened = _with_metrics(results, 'normal', 'S1-T3', nc=1.0, mxc=0.0, mdc=0.0, tc=0.0,
+                                 w=0.0)
+    changed = rp.claim_most_curved(straightened)
+    assert changed['verdict'] == rp.FAILS
+    assert changed['measured'] != most['measured']
+
+    timing = rp.claim_peak_timing(results)
+    late = _with_metrics(results, 'normal', 'S2-T1', peak_time_percent=99.0)
+    later = _with_metrics(late, 'normal', 'S3-T2', peak_time_percent=99.0)
+    moved = rp.claim_peak_timing(later)
+    assert moved['values']['r'] < timing['values']['r']
+    assert moved['verdict'] == rp.FAILS
+
+    field = copy.copy(results)
+    field.field = dict(results.field)
+    field.field['value'] = results.field['value'] * (rp.PAPER_STATIC_FIELD_MAX /
+                                                     results.field['value'].max())
+    assert rp.claim_field_max(field)['verdict'] == rp.HOLDS
+
+    curve = rp.claim_fig5(results)
+    right = rp.claim_fig5(_with_metrics(results, 'normal', 'S1-T1', w=0.02))
+    assert curve['verdict'] != right['verdict']
+
+
+def test_tightness_zone_claim_matches_its_parts(results):
+    claim = rp.claim_tightness_zones(results)
+    zones = claim['values']['zones']
+    for name in rp.PAPER_NAMED_TIGHTNESS:
+        z = zones[name]
+        f1, f2 = z['field']
+        v1, v2 = z['speed']
+        n1, n2 = z['normal_speed']
+        assert z['ok'] == (f1 < f2 and v1 < v2 and v2 / v1 > n2 / n1)
+    plan = results.reach('tightness', 'S1-T3').fast
+    first = plan.t < 0.5 * plan.duration
+    assert zones['S1-T3']['speed'][0] == pytest.approx(plan.speed[first].mean(), rel=0.02)
+    assert claim['verdict'] == (rp.HOLDS if all(zones[n]['ok'] for n in
+                                                rp.PAPER_NAMED_TIGHTNESS) else rp.FAILS)
