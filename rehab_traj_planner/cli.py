@@ -136,7 +136,12 @@ def build_parser():
 
 def main(argv=None):
     """Run the command line; return the process exit code."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # argparse cannot take '--ros-args ...' as a REMAINDER: hand it over untouched.
+    split = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    args = build_parser().parse_args(argv[:split])
+    if hasattr(args, 'ros_args'):
+        args.ros_args = list(args.ros_args) + argv[split:]
     try:
         result = args.run(args)
     except (ValueError, PlanningError) as err:

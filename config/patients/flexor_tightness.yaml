@@ -1,6 +1,6 @@
 # The paper's flexor tightness arm (Fig. 10): muscles 1, 3, 5 at 0.9 l0,normal.
-# ROS 2 parameter file: --ros-args --params-file config/patients/flexor_tightness.yaml
-rehab_traj_planner:
+# ROS 2 parameter file for any node (/**): --ros-args --params-file config/patients/flexor_tightness.yaml
+/**:
   ros__parameters:
     patient_name: flexor_tightness
     # Arm segments: Table 1 (set arm.height > 0 to derive them from de Leva 1996).

@@ -1,6 +1,6 @@
 # The paper's normal arm: Table 1, no passive muscle forces.
-# ROS 2 parameter file: --ros-args --params-file config/patients/normal.yaml
-rehab_traj_planner:
+# ROS 2 parameter file for any node (/**): --ros-args --params-file config/patients/normal.yaml
+/**:
   ros__parameters:
     patient_name: normal
     # Arm segments: Table 1 (set arm.height > 0 to derive them from de Leva 1996).

@@ -1,0 +1,14 @@
+# The planner node's own parameters (the patient's are in config/patients/*.yaml).
+# Load both: --ros-args --params-file config/planner.yaml
+#            --params-file config/patients/normal.yaml
+rehab_traj_planner:
+  ros__parameters:
+    joint_names: [shoulder, elbow]   # read-only: JointTrajectory and joint_states names
+    frame_id: shoulder               # read-only: frame of request and path hand positions
+    default_duration: 0.0            # s; 0 = Table 5 (its duration, else the fitted law)
+    output_rate: 100.0               # Hz, samples of the trajectory and the path
+    output_effort: true              # false for a position-only joint_trajectory_controller
+    solver: fast                     # fast | gradient (the paper's, Appendix B)
+    cost: torque                     # torque | torque_change | jerk
+    start_velocity_tolerance: 0.1    # rad/s: a joint_states start faster than this is moving
+    adaptation_key_tolerance: 0.02   # rad: start/goal match for the trial-to-trial adaptation

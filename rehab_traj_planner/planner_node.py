@@ -1,0 +1,427 @@
+"""
+The ROS 2 planner node `rehab_traj_planner`: minimum-torque reaches on request.
+
+Interfaces (relative names resolve in the node's namespace):
+
+* service ``~/plan`` (nav_msgs/srv/GetPlan): start and goal hand positions
+  (m) in the ``frame_id`` frame; a start with an empty frame_id starts from
+  the latest ``joint_states``. Duration = goal.stamp - start.stamp when
+  positive, else ``default_duration`` (0: Table 5's law). ``tolerance``
+  (m): how far the goal may be moved to the nearest point the patient can
+  reach inside their range of motion (0 = exact). The response is the hand
+  path, one pose per output sample stamped with its time from the start; it
+  is empty on failure.
+* ``~/joint_trajectory`` (trajectory_msgs/JointTrajectory) and
+  ``~/hand_path`` (nav_msgs/Path, transient local) on success only.
+* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): one status per request,
+  OK with the plan's figures or ERROR with the reason.
+* ``joint_states`` (sensor_msgs/JointState) in; ``tracking_error``
+  (trajectory_msgs/JointTrajectory, the mock robot's trial report) in, for
+  the trial-to-trial adaptation of the assistance.
+* service ``~/reset_adaptation`` (std_srvs/srv/Trigger): forget what was
+  learned (also done when ``patient_name`` changes).
+
+Every patient parameter of patient.PARAMETERS is declared with its
+descriptor and can be changed live; each change is validated as a whole
+profile and an invalid one is rejected with the reason, the previous
+profile staying in force. A request uses one snapshot of the profile and of
+the node's settings, taken once when it starts.
+"""
+
+from dataclasses import dataclass
+import math
+import threading
+import time
+import traceback
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Path
+from nav_msgs.srv import GetPlan
+import numpy as np
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
+from rehab_traj_planner.assistance import AdaptationMemory, robot_feedforward
+from rehab_traj_planner.goals import resolve_goal, resolve_start
+from rehab_traj_planner.patient import PARAMETER_SPECS, patient_from_parameters
+from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
+from rehab_traj_planner.postures import default_duration
+from rehab_traj_planner.problem import COSTS
+from rehab_traj_planner.ros_conversions import (
+    declare_patient_parameters, diagnostic_array, hand_path_to_path, joint_state_arrays,
+    MessageCache, parameter_descriptor, parameter_values, patient_parameter_values,
+    plan_to_joint_trajectory, python_value, stamp_nanoseconds, tracking_error_from_msg)
+from rehab_traj_planner.ros_harness import run_node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+NODE_NAME = 'rehab_traj_planner'
+STATUS_NAME = 'rehab_traj_planner: plan'
+
+# name: (default, kind, description, minimum, maximum, read_only)
+NODE_PARAMETERS = {
+    'joint_names': (['shoulder', 'elbow'], 'string[]',
+                    'Names of the shoulder and elbow joints in JointTrajectory and joint_states.',
+                    -math.inf, math.inf, True),
+    'frame_id': ('shoulder', 'string',
+                 'Frame of the request and path hand positions: the shoulder frame (x, y in m).',
+                 -math.inf, math.inf, True),
+    'default_duration': (0.0, 'double',
+                         'Reach duration, s, when the request stamps give none; 0 uses Table 5 '
+                         '(its duration for a paper reach, else the law fitted to it).',
+                         0.0, 20.0, False),
+    'output_rate': (100.0, 'double', 'Sample rate of the published trajectory and path, Hz.',
+                    1.0, 1000.0, False),
+    'output_effort': (True, 'bool',
+                      'Fill JointTrajectory effort with the assist-as-needed robot torque; false '
+                      'for a position-only controller, which rejects effort.',
+                      -math.inf, math.inf, False),
+    'solver': ('fast', 'string', "Optimal-control solver: 'fast' or 'gradient' (the paper's).",
+               -math.inf, math.inf, False),
+    'cost': ('torque', 'string', "Cost: 'torque' (the paper's), 'torque_change' or 'jerk'.",
+             -math.inf, math.inf, False),
+    'start_velocity_tolerance': (0.1, 'double',
+                                 'Largest joint speed, rad/s, at which a start from '
+                                 'joint_states still counts as at rest.', 0.0, 10.0, False),
+    'adaptation_key_tolerance': (0.02, 'double',
+                                 'Two requests are the same reach for the adaptation when '
+                                 'their start and goal joints agree within this, rad.',
+                                 0.0, 0.5, False),
+}
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The node's own parameters, validated; one immutable snapshot."""
+
+    joint_names: tuple
+    frame_id: str
+    default_duration: float
+    output_rate: float
+    output_effort: bool
+    solver: str
+    cost: str
+    start_velocity_tolerance: float
+    adaptation_key_tolerance: float
+
+    @classmethod
+    def from_values(cls, values):
+        """Validate a mapping of node parameter values; raise ValueError with the reason."""
+        names = tuple(python_value(values['joint_names']))
+        if len(names) != 2 or len(set(names)) != 2 or not all(names):
+            raise ValueError(f'joint_names must be two different names, got {list(names)}')
+        if not values['frame_id']:
+            raise ValueError('frame_id must not be empty')
+        if values['solver'] not in SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, "
+                             f"got '{values['solver']}'")
+        if values['cost'] not in COSTS:
+            raise ValueError(f"cost must be one of {', '.join(COSTS)}, got '{values['cost']}'")
+        for name in ('default_duration', 'output_rate', 'start_velocity_tolerance',
+                     'adaptation_key_tolerance'):
+            value = values[name]
+            low, high = NODE_PARAMETERS[name][3:5]
+            if not (math.isfinite(value) and low <= value <= high):
+                raise ValueError(f'{name} = {value} must be in [{low:g}, {high:g}]')
+        if values['output_rate'] <= 0.0:
+            raise ValueError('output_rate must be > 0 Hz')
+        return cls(names, values['frame_id'], float(values['default_duration']),
+                   float(values['output_rate']), bool(values['output_effort']),
+                   values['solver'], values['cost'], float(values['start_velocity_tolerance']),
+                   float(values['adaptation_key_tolerance']))
+
+
+@dataclass
+class PendingTrial:
+    """The last published trajectory, awaiting the robot's tracking report."""
+
+    start: np.ndarray
+    goal: np.ndarray
+    duration: float
+    t: np.ndarray
+    learned: np.ndarray
+    patient: object
+
+
+class RequestError(ValueError):
+    """A request the planner cannot serve, with the reason for the clinician's engineer."""
+
+
+class PlannerNode(Node):
+    """Serves ~/plan, publishes trajectories with assist-as-needed effort, adapts per trial."""
+
+    def __init__(self, **kwargs):
+        """
+        Create the node; kwargs go to rclpy.node.Node (context, namespace, overrides...).
+
+        Raises ValueError when the initial parameters are not a valid profile.
+        """
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, kind, description, low, high, read_only) in \
+                NODE_PARAMETERS.items():
+            self.declare_parameter(name, default, parameter_descriptor(
+                description, kind, low, high, read_only))
+        declare_patient_parameters(self)
+        self._lock = threading.Lock()
+        self._settings = Settings.from_values(self._node_values())
+        self._patient = patient_from_parameters(patient_parameter_values(self))
+        self._memory = AdaptationMemory(tolerance=self._settings.adaptation_key_tolerance)
+        self._pending = None
+        self._joint_state = None
+        self._cache = MessageCache()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._trajectory_pub = self.create_publisher(JointTrajectory, '~/joint_trajectory', 10)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._path_pub = self.create_publisher(Path, '~/hand_path', latched)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        inputs = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state,
+                                 qos_profile_sensor_data, callback_group=inputs)
+        self.create_subscription(JointTrajectory, 'tracking_error', self._on_tracking_error,
+                                 10, callback_group=inputs)
+        self.create_service(GetPlan, '~/plan', self._on_plan)
+        self.create_service(Trigger, '~/reset_adaptation', self._on_reset_adaptation)
+        self.get_logger().info(
+            f"planning for patient '{self._patient.name}' with the {self._settings.solver} "
+            f'solver; service {self.resolve_service_name("~/plan")}')
+
+    # -- parameters ---------------------------------------------------------
+
+    def _node_values(self, changes=()):
+        return parameter_values(self, NODE_PARAMETERS, changes)
+
+    def _on_set_parameters(self, params):
+        """Validate a change as a whole profile; swap the snapshot atomically if it is valid."""
+        patient_change = any(p.name in PARAMETER_SPECS for p in params)
+        node_change = any(p.name in NODE_PARAMETERS for p in params)
+        try:
+            with self._lock:
+                patient = self._patient
+                settings = self._settings
+            if patient_change:
+                patient = patient_from_parameters(patient_parameter_values(self, params))
+            if node_change:
+                settings = Settings.from_values(self._node_values(params))
+        except (ValueError, TypeError) as err:
+            reason = f'rejected, the previous profile stays in force: {err}'
+            self.get_logger().error(f'parameter change {reason}')
+            return SetParametersResult(successful=False, reason=reason)
+        with self._lock:
+            if patient.name != self._patient.name:
+                self._memory.reset()
+                self._pending = None
+            self._memory.tolerance = settings.adaptation_key_tolerance
+            self._patient, self._settings = patient, settings
+        if patient_change:
+            self.get_logger().info(f"patient profile '{patient.name}' in force")
+        return SetParametersResult(successful=True)
+
+    @property
+    def patient(self):
+        """Return the patient profile in force (a snapshot)."""
+        with self._lock:
+            return self._patient
+
+    @property
+    def settings(self):
+        """Return the node settings in force (a snapshot)."""
+        with self._lock:
+            return self._settings
+
+    # -- inputs --------------------------------------------------------------
+
+    def _on_joint_state(self, msg):
+        with self._lock:
+            self._joint_state = msg
+
+    def _on_tracking_error(self, msg):
+        with self._lock:
+            pending, settings = self._pending, self._settings
+        if pending is None:
+            self.get_logger().warn('tracking report without a pending trajectory: ignored')
+            return
+        try:
+            t, error, _ = tracking_error_from_msg(msg, settings.joint_names)
+        except ValueError as err:
+            self.get_logger().warn(f'malformed tracking report ignored: {err}')
+            return
+        if t.size != pending.t.size or np.max(np.abs(t - pending.t)) > 1e-6:
+            self.get_logger().warn('tracking report does not match the last published '
+                                   'trajectory (other sample times): ignored')
+            return
+        if not np.all(np.isfinite(error)):
+            self.get_logger().warn('tracking report with non-finite errors ignored')
+            return
+        patient = pending.patient
+        with self._lock:
+            if self._pending is not pending:
+                return
+            history = self._memory.update(pending.start, pending.goal, pending.duration,
+                                          pending.t, pending.learned, error,
+                                          patient.forgetting_factor, patient.adaptation_gain,
+                                          patient.max_robot_torque)
+            self._pending = None
+        rms = np.degrees(np.sqrt(np.mean(error ** 2, axis=0)))
+        self.get_logger().info(
+            f'trial {history.trials} of this reach: RMS tracking error {rms[0]:.2f} deg '
+            f'(shoulder), {rms[1]:.2f} deg (elbow); assistance adapted')
+
+    def _on_reset_adaptation(self, request, response):
+        with self._lock:
+            count = len(self._memory)
+            self._memory.reset()
+            self._pending = None
+        response.success = True
+        response.message = f'forgot the learned assistance of {count} reach(es)'
+        return response
+
+    def adaptation_trials(self, start, goal, duration):
+        """How many trial reports the reach (joint postures, s) has learned from."""
+        with self._lock:
+            history = self._memory.find(start, goal, duration)
+            return 0 if history is None else history.trials
+
+    # -- planning ------------------------------------------------------------
+
+    def _resolve(self, request, patient, settings, joint_state):
+        """Start and goal postures, duration and notes of a request, or RequestError."""
+        notes = {}
+        start, goal = request.start, request.goal
+        frame = settings.frame_id
+        if start.header.frame_id == '':
+            if joint_state is None:
+                raise RequestError('no joint_states received yet: cannot start from the '
+                                   "arm's current posture")
+            try:
+                q0, qd0 = joint_state_arrays(joint_state, settings.joint_names)
+            except ValueError as err:
+                raise RequestError(str(err)) from None
+            if qd0 is not None and np.any(np.abs(qd0) > settings.start_velocity_tolerance):
+                speed = np.degrees(np.max(np.abs(qd0)))
+                raise RequestError(f'the arm is moving ({speed:.0f} deg/s): a reach starts at '
+                                   'rest')
+            try:
+                patient.check_posture(q0, 'start (from joint_states)')
+            except ValueError as err:
+                raise RequestError(str(err)) from None
+            notes['start_from'] = 'joint_states'
+        elif start.header.frame_id != frame:
+            raise RequestError(f"start is in frame '{start.header.frame_id}', but this planner "
+                               f"plans in '{frame}'")
+        else:
+            p = start.pose.position
+            q0 = resolve_start(patient, (p.x, p.y))
+        if goal.header.frame_id not in ('', frame):
+            raise RequestError(f"goal is in frame '{goal.header.frame_id}', but this planner "
+                               f"plans in '{frame}'")
+        p = goal.pose.position
+        tolerance = float(request.tolerance)
+        q1, moved = resolve_goal(patient, (p.x, p.y), tolerance)
+        if moved > 0.0:
+            notes['goal_moved'] = moved
+        span = stamp_nanoseconds(goal.header.stamp) - stamp_nanoseconds(start.header.stamp)
+        if span > 0:
+            duration = span * 1e-9
+            notes['duration_from'] = 'request stamps'
+        elif settings.default_duration > 0.0:
+            duration = settings.default_duration
+            notes['duration_from'] = 'default_duration'
+        else:
+            duration = default_duration(q0, q1, patient.arm)
+            notes['duration_from'] = 'Table 5'
+        return q0, q1, duration, notes
+
+    def _on_plan(self, request, response):
+        began = time.perf_counter()
+        with self._lock:
+            patient, settings, joint_state = self._patient, self._settings, self._joint_state
+        response.plan = Path()
+        response.plan.header.frame_id = settings.frame_id
+        try:
+            q0, q1, duration, notes = self._resolve(request, patient, settings, joint_state)
+            plan = plan_reach(q0, q1, duration, patient=patient, solver=settings.solver,
+                              cost=settings.cost, rate=settings.output_rate)
+            with self._lock:
+                learned, trials = self._memory.learned(q0, q1, duration, plan.t)
+            effort = robot_feedforward(plan.tau, patient, learned)
+            self._check_envelope(plan, effort, patient)
+            trajectory = plan_to_joint_trajectory(
+                plan, settings.joint_names, effort if settings.output_effort else None, q0, q1,
+                self._cache)
+            path = hand_path_to_path(plan.t, plan.hand, settings.frame_id, self._cache)
+            self._trajectory_pub.publish(trajectory)
+            self._path_pub.publish(path)
+            with self._lock:
+                self._pending = PendingTrial(q0, q1, duration, plan.t, learned, patient)
+            response.plan = path
+            self._report_success(plan, effort, patient, settings, trials, notes, began)
+        except (ValueError, PlanningError) as err:
+            self._report_failure(str(err), request, patient, began)
+        except Exception as err:   # keep serving whatever went wrong
+            self.get_logger().error(traceback.format_exc())
+            self._report_failure(f'internal error: {type(err).__name__}: {err}', request,
+                                 patient, began)
+        return response
+
+    @staticmethod
+    def _check_envelope(plan, effort, patient):
+        """Never publish outside the range of motion, velocity limit or robot torque limit."""
+        if np.any(plan.q < patient.rom_lower) or np.any(plan.q > patient.rom_upper):
+            raise PlanningError("refusing to publish: the plan leaves this patient's range of "
+                                'motion')
+        if np.any(np.abs(plan.qd) > patient.max_joint_velocity):
+            raise PlanningError("refusing to publish: the plan exceeds this patient's joint "
+                                'velocity limit')
+        if np.any(np.abs(effort) > patient.max_robot_torque):
+            raise PlanningError('refusing to publish: the assistance exceeds the robot torque '
+                                'limit')
+        if not all(np.all(np.isfinite(a)) for a in (plan.q, plan.qd, plan.qdd, effort)):
+            raise PlanningError('refusing to publish: the plan is not finite')
+
+    def _report_success(self, plan, effort, patient, settings, trials, notes, began):
+        assist = np.max(np.abs(effort), axis=0)
+        values = {
+            'patient': patient.name, 'solver': plan.solver, 'cost_function': plan.cost_name,
+            'cost': plan.cost, 'solve_time': plan.solve_time,
+            'iterations': plan.iterations, 'converged': plan.converged,
+            'duration': plan.duration, 'samples': int(plan.t.size),
+            'peak_speed': plan.metrics.peak_speed,
+            'peak_speed_time_percent': plan.metrics.peak_time_percent,
+            'max_assist_torque': float(np.max(assist)),
+            'max_assist_torque_shoulder': float(assist[0]),
+            'max_assist_torque_elbow': float(assist[1]),
+            'adaptation_trial': trials,
+            'start_deg': np.degrees(plan.start).round(2).tolist(),
+            'goal_deg': np.degrees(plan.goal).round(2).tolist(),
+            'effort_published': settings.output_effort,
+            'request_time': time.perf_counter() - began,
+        }
+        values.update(notes)
+        message = (f'planned {plan.duration:.2f} s reach, cost {plan.cost:.3g}, peak speed '
+                   f'{plan.metrics.peak_speed:.2f} m/s, max assist {np.max(assist):.2f} N m')
+        if 'goal_moved' in notes:
+            message += f", goal moved {notes['goal_moved'] * 1000.0:.0f} mm into reach"
+        self._diagnostics_pub.publish(diagnostic_array(
+            self.get_clock().now().to_msg(), STATUS_NAME, self.get_fully_qualified_name(),
+            DiagnosticStatus.OK, message, values))
+        self.get_logger().debug(message)
+
+    def _report_failure(self, reason, request, patient, began):
+        self.get_logger().error(f'plan request failed: {reason}')
+        start, goal = request.start.pose.position, request.goal.pose.position
+        values = {'reason': reason, 'patient': patient.name,
+                  'start': 'joint_states' if request.start.header.frame_id == '' else
+                  f'({start.x:.3f}, {start.y:.3f}) m',
+                  'goal': f'({goal.x:.3f}, {goal.y:.3f}) m',
+                  'request_time': time.perf_counter() - began}
+        self._diagnostics_pub.publish(diagnostic_array(
+            self.get_clock().now().to_msg(), STATUS_NAME, self.get_fully_qualified_name(),
+            DiagnosticStatus.ERROR, reason, values))
+
+
+def main(args=None):
+    """Run the rehab_traj_planner node until shutdown; return the exit code."""
+    return run_node(PlannerNode, args)

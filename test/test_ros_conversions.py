@@ -1,0 +1,223 @@
+"""Message conversions and joint_trajectory_controller's acceptance rules."""
+
+import math
+
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rehab_traj_planner import plan_reach
+from rehab_traj_planner.assistance import robot_feedforward
+from rehab_traj_planner.patient import (FLEXOR_TIGHTNESS, NORMAL, PARAMETERS,
+                                        patient_from_parameters)
+from rehab_traj_planner.postures import POSTURES, TABLE5_DURATIONS
+from rehab_traj_planner.ros_conversions import (
+    check_planned_trajectory, diagnostic_array, diagnostic_values, duration_msg,
+    hand_path_to_path, joint_state_arrays, joint_trajectory_to_arrays, MessageCache,
+    path_to_arrays, patient_parameter_descriptors, plan_to_joint_trajectory,
+    stamp_nanoseconds, tracking_error_from_msg, trial_report_to_msg, validate_trajectory_msg)
+from rehab_traj_planner.simulation import Reference, simulate_trial
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+pytestmark = pytest.mark.ros
+JOINTS = ['shoulder', 'elbow']
+
+
+@pytest.fixture(scope='module')
+def plan():
+    reach = ('S1', 'T3')
+    return plan_reach(POSTURES['S1'], POSTURES['T3'], TABLE5_DURATIONS[reach], FLEXOR_TIGHTNESS)
+
+
+def _trajectory(n=3, joints=JOINTS):
+    msg = JointTrajectory()
+    msg.joint_names = list(joints)
+    for i in range(n):
+        point = JointTrajectoryPoint()
+        point.positions = [0.1 * i] * len(joints)
+        point.velocities = [0.0] * len(joints)
+        point.time_from_start = duration_msg(0.1 * i)
+        msg.points.append(point)
+    return msg
+
+
+def test_planned_trajectory_passes_the_controller_and_the_planner_rules(plan):
+    effort = robot_feedforward(plan.tau, FLEXOR_TIGHTNESS)
+    msg = plan_to_joint_trajectory(plan, JOINTS, effort, plan.start, plan.goal)
+    assert validate_trajectory_msg(msg, JOINTS) == []
+    assert check_planned_trajectory(msg, JOINTS, plan.start, plan.goal, FLEXOR_TIGHTNESS) == []
+    assert stamp_nanoseconds(msg.header.stamp) == 0
+    times = [stamp_nanoseconds(p.time_from_start) for p in msg.points]
+    assert times[0] == 0 and all(b > a for a, b in zip(times, times[1:]))
+    assert times[-1] == round(plan.duration * 1e9)
+    last = msg.points[-1]
+    assert list(last.positions) == [float(v) for v in plan.goal]
+    assert list(last.velocities) == [0.0, 0.0]
+    for point in msg.points:
+        assert len(point.positions) == len(point.velocities) == len(point.accelerations) == 2
+        assert len(point.effort) == 2
+    t, q, qd, qdd, eff = joint_trajectory_to_arrays(msg, JOINTS)
+    np.testing.assert_allclose(t, plan.t, atol=1e-9)
+    np.testing.assert_allclose(q[1:-1], plan.q[1:-1])
+    np.testing.assert_allclose(qdd, plan.qdd)
+    np.testing.assert_allclose(eff, effort)
+
+
+def test_without_effort_a_position_only_controller_accepts_it(plan):
+    effort = robot_feedforward(plan.tau, FLEXOR_TIGHTNESS)
+    with_effort = plan_to_joint_trajectory(plan, JOINTS, effort)
+    assert validate_trajectory_msg(with_effort, JOINTS, effort_command_interface=False) == [
+        'Trajectories with effort fields are only supported for controllers using the '
+        "'effort' command interface."]
+    msg = plan_to_joint_trajectory(plan, JOINTS, None)
+    assert validate_trajectory_msg(msg, JOINTS, effort_command_interface=False) == []
+    assert check_planned_trajectory(msg, JOINTS, plan.start, plan.goal, FLEXOR_TIGHTNESS,
+                                    with_effort=False) == []
+
+
+def test_message_cache_reuses_points_without_leaking_old_values(plan):
+    cache = MessageCache()
+    first = plan_to_joint_trajectory(plan, JOINTS, np.ones((plan.t.size, 2)), cache=cache)
+    assert len(first.points[0].effort) == 2
+    short = plan_reach(POSTURES['S2'], POSTURES['T1'], 0.6, FLEXOR_TIGHTNESS)
+    second = plan_to_joint_trajectory(short, JOINTS, None, cache=cache)
+    assert len(second.points) == short.t.size
+    assert all(len(p.effort) == 0 for p in second.points)
+    assert validate_trajectory_msg(second, JOINTS) == []
+    path = hand_path_to_path(short.t, short.hand, 'shoulder', cache)
+    assert len(path.poses) == short.t.size
+
+
+@pytest.mark.parametrize('breakage, reason', [
+    (lambda m: setattr(m, 'joint_names', ['shoulder']), "don't match the controller joints"),
+    (lambda m: setattr(m, 'points', []), 'Empty trajectory received.'),
+    (lambda m: setattr(m, 'joint_names', ['shoulder', 'wrist']),
+     "Incoming joint wrist doesn't match the controller's joints."),
+    (lambda m: setattr(m.points[-1], 'velocities', [0.0, 1e-3]),
+     'Velocity of last trajectory point of joint elbow is not zero'),
+    (lambda m: setattr(m.points[2], 'time_from_start', duration_msg(0.1)),
+     'Time between points 1 and 2 is not strictly increasing'),
+    (lambda m: setattr(m.points[1], 'positions', [0.1]),
+     'Mismatch between joint_names size (2) and positions (1) at point #1.'),
+    (lambda m: setattr(m.points[1], 'positions', []),
+     'Mismatch between joint_names size (2) and positions (0) at point #1.'),
+    (lambda m: setattr(m.points[0], 'velocities', [0.0, 0.0, 0.0]),
+     'Mismatch between joint_names size (2) and velocities (3) at point #0.'),
+    (lambda m: setattr(m.points[0], 'accelerations', [0.0]),
+     'Mismatch between joint_names size (2) and accelerations (1) at point #0.'),
+])
+def test_controller_rejects_what_joint_trajectory_controller_rejects(breakage, reason):
+    msg = _trajectory()
+    assert validate_trajectory_msg(msg, JOINTS) == []
+    breakage(msg)
+    errors = validate_trajectory_msg(msg, JOINTS)
+    assert len(errors) == 1 and reason in errors[0]
+
+
+def test_controller_options_mirror_the_jazzy_parameters():
+    msg = _trajectory(joints=['shoulder'])
+    assert validate_trajectory_msg(msg, JOINTS, allow_partial_joints_goal=True) == []
+    msg = _trajectory()
+    msg.joint_names = []
+    assert validate_trajectory_msg(msg, [], allow_partial_joints_goal=True) == [
+        'Empty joint names on incoming trajectory.']
+    msg = _trajectory()
+    msg.points[-1].velocities = [0.5, 0.0]
+    assert validate_trajectory_msg(msg, JOINTS,
+                                   allow_nonzero_velocity_at_trajectory_end=True) == []
+    msg = _trajectory()
+    msg.header.stamp.sec = 100
+    assert validate_trajectory_msg(msg, JOINTS, now_ns=200 * 10 ** 9) == [
+        'Received trajectory with non-zero start time that ends in the past']
+    assert validate_trajectory_msg(msg, JOINTS, now_ns=50 * 10 ** 9) == []
+    msg = _trajectory()
+    for point in msg.points:
+        point.positions = []
+    assert validate_trajectory_msg(msg, JOINTS, allow_integration_in_goal_trajectories=True) \
+        == []
+    msg.points[0].velocities = []
+    assert validate_trajectory_msg(msg, JOINTS, allow_integration_in_goal_trajectories=True) \
+        == ['The given trajectory has no position, velocity, or acceleration points.']
+
+
+def test_planner_rules_catch_what_the_controller_would_let_through(plan):
+    msg = plan_to_joint_trajectory(plan, JOINTS, robot_feedforward(plan.tau, NORMAL))
+    msg.header.stamp.sec = 5
+    msg.points[-1].positions = [float(plan.goal[0]) + 1e-6, float(plan.goal[1])]
+    msg.points[-1].velocities = [0.0, 1e-9]       # within float epsilon for the controller
+    errors = check_planned_trajectory(msg, JOINTS, plan.start, plan.goal, FLEXOR_TIGHTNESS)
+    assert 'header.stamp is not zero' in errors
+    assert any('is not the goal' in e for e in errors)
+    assert 'last point velocities are not exactly 0.0' in errors
+    narrow = patient_from_parameters({**FLEXOR_TIGHTNESS.parameters,
+                                      'range_of_motion.upper': [1.7, 1.7]})
+    msg = plan_to_joint_trajectory(plan, JOINTS, None)
+    errors = check_planned_trajectory(msg, JOINTS, plan.start, plan.goal, narrow, False)
+    assert 'positions leave the range of motion' in errors
+
+
+def test_hand_path_has_one_pose_per_sample_stamped_from_the_start(plan):
+    path = hand_path_to_path(plan.t, plan.hand, 'shoulder')
+    assert path.header.frame_id == 'shoulder'
+    assert len(path.poses) == plan.t.size
+    t, hand = path_to_arrays(path)
+    np.testing.assert_allclose(t, plan.t, atol=1e-9)
+    np.testing.assert_allclose(hand, plan.hand)
+    assert all(p.header.frame_id == 'shoulder' for p in path.poses)
+    assert all(p.pose.orientation.w == 1.0 and p.pose.position.z == 0.0 for p in path.poses)
+
+
+def test_arrays_follow_the_requested_joint_order(plan):
+    msg = plan_to_joint_trajectory(plan, ['elbow', 'shoulder'],
+                                   np.zeros((plan.t.size, 2)))
+    _, q, _, _, _ = joint_trajectory_to_arrays(msg, ['shoulder', 'elbow'])
+    np.testing.assert_allclose(q[1:-1], plan.q[1:-1, ::-1])
+    with pytest.raises(ValueError, match='do not include'):
+        joint_trajectory_to_arrays(msg, ['shoulder', 'wrist'])
+
+
+def test_trial_report_round_trip(plan):
+    effort = robot_feedforward(plan.tau, FLEXOR_TIGHTNESS)
+    report = simulate_trial(FLEXOR_TIGHTNESS, Reference(plan.t, plan.q, plan.qd, plan.qdd,
+                                                        effort), settle_time=0.0)
+    msg = trial_report_to_msg(report, JOINTS)
+    t, error, applied = tracking_error_from_msg(msg, JOINTS)
+    np.testing.assert_allclose(t, plan.t, atol=1e-9)
+    np.testing.assert_allclose(error, report.error)
+    np.testing.assert_allclose(applied, report.feedforward)
+
+
+def test_diagnostics_and_joint_states():
+    msg = diagnostic_array(duration_msg(1.0), 'x', 'hw', DiagnosticStatus.ERROR, 'why',
+                           {'cost': 1.23456789, 'ok': True, 'deg': [1.0, 2.5], 'n': 3})
+    status = msg.status[0]
+    assert status.level == DiagnosticStatus.ERROR and status.message == 'why'
+    assert diagnostic_values(status) == {'cost': '1.23456789', 'ok': 'true', 'deg': '1, 2.5',
+                                         'n': '3'}
+    state = JointState(name=['elbow', 'wrist', 'shoulder'], position=[1.0, 2.0, 3.0],
+                       velocity=[0.1, 0.2, 0.3])
+    q, qd = joint_state_arrays(state, JOINTS)
+    np.testing.assert_allclose(q, [3.0, 1.0])
+    np.testing.assert_allclose(qd, [0.3, 0.1])
+    q, qd = joint_state_arrays(JointState(name=JOINTS, position=[0.5, 0.6]), JOINTS)
+    assert qd is None
+    with pytest.raises(ValueError, match="no joint 'elbow'"):
+        joint_state_arrays(JointState(name=['shoulder'], position=[0.0]), JOINTS)
+    assert stamp_nanoseconds(Duration(sec=2, nanosec=5)) == 2_000_000_005
+
+
+def test_every_patient_parameter_has_a_descriptor():
+    described = patient_parameter_descriptors()
+    assert [name for name, _, _ in described] == [spec.name for spec in PARAMETERS]
+    for (name, default, descriptor), spec in zip(described, PARAMETERS):
+        assert descriptor.description == spec.description
+        assert not descriptor.read_only
+        assert descriptor.type == Parameter(name, value=default).type_.value
+        if spec.kind == 'double' and math.isfinite(spec.minimum) and \
+                math.isfinite(spec.maximum):
+            (bounds,) = descriptor.floating_point_range
+            assert (bounds.from_value, bounds.to_value) == (spec.minimum, spec.maximum)
+        if spec.size:
+            assert f'exactly {spec.size} values' in descriptor.additional_constraints
