@@ -6,6 +6,7 @@
 #   make test        bootstrap .venv if needed, run the whole pytest suite
 #   make lint        only the ament_flake8 / ament_pep257 tests
 #   make demo | bench | reproduce
+#   make demo BAG=DIR  also record the demo as a ROS 2 bag in DIR (new or empty)
 #   make constraints regenerate constraints.txt from the working .venv
 #   make clean       remove build/ install/ log/ out/ and caches (keeps .venv)
 #   make distclean   clean + remove .venv
@@ -22,6 +23,7 @@ VPY := $(VENV)/bin/python
 PIP := $(VPY) -m pip
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
+BAG ?=
 
 # Config files are installed as data_files, so a new/changed one re-runs the install.
 CONFIG_FILES := $(shell find config -type f 2>/dev/null)
@@ -56,7 +58,7 @@ lint: $(STAMP)
 	$(VPY) -m pytest -q test/test_flake8.py test/test_pep257.py $(PYTEST_ARGS)
 
 demo: $(STAMP)
-	$(VPY) -m rehab_traj_planner demo
+	$(VPY) -m rehab_traj_planner demo $(if $(BAG),--bag $(BAG))
 
 bench: $(STAMP)
 	$(VPY) -m rehab_traj_planner.bench

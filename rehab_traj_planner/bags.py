@@ -11,7 +11,9 @@ Foxglove and PlotJuggler open.
 
 * BagRecorder(path) records any rclpy message: ``write(topic, msg, stamp_ns)``,
   or everything a node receives on a topic: ``record(node, topic, msg_type)``.
-  It is thread-safe, so executor callbacks can share one recorder.
+  It is thread-safe, so executor callbacks can share one recorder: every call
+  into the rosbags Writer runs on one thread of the recorder's own (sqlite3
+  storage may only be used from the thread that opened it).
 * write_plan_bag(path, plan) records one Plan as the planner node publishes
   it: the JointTrajectory (with the assist-as-needed effort) and the hand
   Path.
@@ -19,6 +21,7 @@ Foxglove and PlotJuggler open.
   every message with rosbags' own Jazzy type store (independently of rclpy).
 """
 
+from concurrent.futures import ThreadPoolExecutor
 import pathlib
 import struct
 import threading
@@ -87,9 +90,14 @@ class BagRecorder:
         self._typestore = _typestore()
         plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=plugin)
+        # rosbags' sqlite3 storage keeps a sqlite3 connection, usable only in the thread
+        # that opened it, and record() writes from executor threads: so the Writer is
+        # opened, written and closed on this one thread only.
+        self._io = ThreadPoolExecutor(max_workers=1, thread_name_prefix='bag-writer')
         try:
-            self._writer.open()
+            self._on_io(self._writer.open)
         except WriterError as err:
+            self._io.shutdown()
             raise ValueError(f'cannot create bag {self.path}: {err}') from None
         self._connections = {}
         self._counts = {}
@@ -110,15 +118,19 @@ class BagRecorder:
                 raise ValueError(f'bag {self.path} is already closed')
             connection = self._connections.get(topic)
             if connection is None:
-                connection = self._writer.add_connection(
-                    topic, msgtype, typestore=self._typestore,
+                connection = self._on_io(
+                    self._writer.add_connection, topic, msgtype, typestore=self._typestore,
                     offered_qos_profiles=[_qos(latched)])
                 self._connections[topic] = connection
                 self._counts[topic] = 0
             elif connection.msgtype != msgtype:
                 raise ValueError(f'topic {topic} records {connection.msgtype}, not {msgtype}')
-            self._writer.write(connection, stamp_ns, data)
+            self._on_io(self._writer.write, connection, stamp_ns, data)
             self._counts[topic] += 1
+
+    def _on_io(self, function, *args, **kwargs):
+        """Call ``function`` on the recorder's writer thread; return or raise its result."""
+        return self._io.submit(function, *args, **kwargs).result()
 
     def _exact_cdr(self, data, msgtype):
         """
@@ -143,14 +155,16 @@ class BagRecorder:
                              f'definition: {err}') from None
         return bytes(data[:4 + end])
 
-    def record(self, node, topic, msg_type, qos_profile=10, latched=False):
+    def record(self, node, topic, msg_type, qos_profile=10, latched=False, callback=None):
         """
         Subscribe ``node`` to ``topic`` and record every message it receives.
 
         Each message is stamped with the node's clock on receipt (as ``ros2 bag
         record`` does). ``latched`` also subscribes transient-local (depth 1), to
-        receive a latched topic's last message, and stores it so. Return the
-        subscription; destroy it (or the node) before close().
+        receive a latched topic's last message, and stores it so. ``callback``,
+        if given, is called with each message once it is recorded (to follow
+        the recording). Return the subscription; destroy it (or the node)
+        before close().
         """
         if latched:
             from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -163,6 +177,9 @@ class BagRecorder:
             except ValueError as err:
                 node.get_logger().warning(f'not recorded on {topic}: {err}',
                                           throttle_duration_sec=5.0)
+                return
+            if callback is not None:
+                callback(msg)
         return node.create_subscription(msg_type, topic, on_message, qos_profile)
 
     @property
@@ -177,14 +194,20 @@ class BagRecorder:
             if self._closed:
                 return
             self._closed = True
-            self._writer.close()
+            try:
+                self._on_io(self._writer.close)
+            finally:
+                self._io.shutdown()
 
     def abort(self):
         """Stop without finishing the bag (after an error)."""
         with self._lock:
             if not self._closed:
                 self._closed = True
-                self._writer.abort()
+                try:
+                    self._on_io(self._writer.abort)
+                finally:
+                    self._io.shutdown()
 
     def __enter__(self):
         """Return the open recorder."""

@@ -96,6 +96,12 @@ def _reproduce_command(args):
     reproduce(args.out, quick=args.quick)
 
 
+# The ROS commands parse their own options (ros_cli): name -> (function, help).
+ROS_COMMANDS = {'serve': ('serve', 'run the ROS 2 planner node'),
+                'mock-robot': ('mock_robot', 'run the ROS 2 mock robot node'),
+                'demo': ('demo', 'plan and execute the paper reaches over ROS 2')}
+
+
 def build_parser():
     """Build the argument parser of ``python -m rehab_traj_planner``."""
     parser = argparse.ArgumentParser(
@@ -120,9 +126,7 @@ def build_parser():
     field.add_argument('--th1-points', type=int, default=15)
     field.add_argument('--th2-points', type=int, default=10)
     field.set_defaults(run=_field_command)
-    for name, func, text in (('serve', 'serve', 'run the ROS 2 planner node'),
-                             ('mock-robot', 'mock_robot', 'run the ROS 2 mock robot node'),
-                             ('demo', 'demo', 'plan and execute the paper reaches over ROS 2')):
+    for name, (func, text) in ROS_COMMANDS.items():
         ros = sub.add_parser(name, help=text)
         ros.add_argument('ros_args', nargs=argparse.REMAINDER,
                          help='further arguments, e.g. --ros-args --params-file FILE')
@@ -137,11 +141,15 @@ def build_parser():
 def main(argv=None):
     """Run the command line; return the process exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    # argparse cannot take '--ros-args ...' as a REMAINDER: hand it over untouched.
-    split = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
-    args = build_parser().parse_args(argv[:split])
-    if hasattr(args, 'ros_args'):
-        args.ros_args = list(args.ros_args) + argv[split:]
+    if argv and argv[0] in ROS_COMMANDS:
+        # argparse's REMAINDER drops a leading option ('demo --bag DIR'): hand everything
+        # after a ROS command, --ros-args included, over to its own parser untouched.
+        args = argparse.Namespace(run=_ros_command(ROS_COMMANDS[argv[0]][0]),
+                                  ros_args=argv[1:])
+    else:
+        # argparse cannot take '--ros-args ...' as a REMAINDER: hand it over untouched.
+        split = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+        args = build_parser().parse_args(argv[:split])
     try:
         result = args.run(args)
     except (ValueError, PlanningError) as err:

@@ -3,6 +3,8 @@ The ROS commands of ``python -m rehab_traj_planner``: serve, mock-robot and demo
 
 ``argv`` is what follows the command, ROS arguments included
 (``--ros-args --params-file FILE``, ``-p name:=value``, ``-r __ns:=/ns``).
+``demo --bag DIR`` also records the planned trajectories and paths and the
+mock robot's joint states as a ROS 2 bag (rehab_traj_planner.bags).
 """
 
 import argparse
@@ -83,12 +85,20 @@ class DemoRun:
         self.robot = session.spin(MockRobotNode(
             context=context, namespace=namespace,
             parameter_overrides=[Parameter('real_time_factor', value=0.0)]))
+        self.planned = 0            # reaches planned (and executed) so far
         self.client = session.spin(PlannerClient(
             context, namespace=namespace, record=('diagnostics', 'reports', 'trajectories')))
         if not self.client.plan_client.wait_for_service(timeout_sec=10.0):
             raise RuntimeError('the planner service did not come up')
         wait_until(lambda: self.robot.count_publishers('rehab_traj_planner/joint_trajectory')
                    and self.planner.count_subscribers('tracking_error'), 10.0)
+
+    def trial_end_ns(self):
+        """Return the stamp (simulated clock, ns) of the last trial report, 0 if none."""
+        report = self.client.last('reports')
+        if report is None:
+            return 0
+        return report.header.stamp.sec * 10 ** 9 + report.header.stamp.nanosec
 
     def load_patient(self, path):
         """Switch the planner and the mock robot to a patient file, as a therapist would."""
@@ -117,6 +127,7 @@ class DemoRun:
         status = client.last('plan_status')
         if not response.plan.poses:
             raise RuntimeError(f'planning failed: {status.message}')
+        self.planned += 1
         for name in ('trajectories', 'reports', 'trial_status'):
             if not client.wait_for_count(name, counts[name] + 1, 30.0):
                 raise RuntimeError(f'no {name} message for the trial')
@@ -243,6 +254,106 @@ def _figures(out_dir, results, patients):
     return paths
 
 
+class DemoRecorder:
+    """
+    Record a DemoRun's plans and joint states into a bags.BagRecorder.
+
+    A node of its own in the session subscribes to the topics by the names
+    the planner and the mock robot actually publish on (namespace and
+    remappings resolved): the planner's ~/joint_trajectory and latched
+    ~/hand_path, and the mock robot's joint_states.
+    """
+
+    # joint_states come in bursts (a whole trial at once when the mock robot runs as
+    # fast as possible): keep them all until the recorder's executor takes them.
+    JOINT_STATES_DEPTH = 10000
+
+    def __init__(self, session, run, bag):
+        """Subscribe the recorder node and wait until it sees every publisher."""
+        from nav_msgs.msg import Path
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        from rehab_traj_planner.ros_harness import wait_until
+        self.bag = bag
+        self.trajectory_topic = run.planner.resolve_topic_name('~/joint_trajectory')
+        self.path_topic = run.planner.resolve_topic_name('~/hand_path')
+        self.joint_states_topic = run.robot.resolve_topic_name('joint_states')
+        self.types = {self.trajectory_topic: 'trajectory_msgs/msg/JointTrajectory',
+                      self.path_topic: 'nav_msgs/msg/Path',
+                      self.joint_states_topic: 'sensor_msgs/msg/JointState'}
+        self.node = Node('demo_bag_recorder', context=session.context,
+                         namespace=run.namespace)
+        bag.record(self.node, self.trajectory_topic, JointTrajectory)
+        bag.record(self.node, self.path_topic, Path, latched=True)
+        self._last_state_ns = None
+        bag.record(self.node, self.joint_states_topic, JointState,
+                   QoSProfile(depth=self.JOINT_STATES_DEPTH), callback=self._on_state)
+        session.spin(self.node)
+        if not wait_until(lambda: all(self.node.count_publishers(topic)
+                                      for topic in self.types), 10.0):
+            raise RuntimeError(f'the bag recorder does not see the publishers of '
+                               f'{", ".join(self.types)}')
+
+    def _on_state(self, msg):
+        self._last_state_ns = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+
+    def wait_for(self, plans, until_ns, timeout=30.0):
+        """
+        Wait until the bag holds ``plans`` plans and the joint states up to ``until_ns``.
+
+        ``until_ns`` is a joint_states header stamp (the mock robot's simulated
+        clock), e.g. that of the last trial's tracking report: the recorder
+        may still be working through a trial's burst of joint states when the
+        trial is over. Return True if it caught up within ``timeout`` s.
+        """
+        from rehab_traj_planner.ros_harness import wait_until
+
+        def done():
+            counts = self.bag.counts
+            last = self._last_state_ns
+            return (counts.get(self.trajectory_topic, 0) >= plans
+                    and counts.get(self.path_topic, 0) >= plans
+                    and last is not None and last >= until_ns)
+        return bool(wait_until(done, timeout))
+
+    def summary(self):
+        """Return the lines that describe the (closed) bag: path, storage and counts."""
+        counts = self.bag.counts
+        lines = [f'bag: {self.bag.path} ({self.bag.storage}), '
+                 f'{sum(counts.values())} messages']
+        width = max(len(topic) for topic in self.types)
+        for topic, kind in self.types.items():
+            lines.append(f'  {topic:{width}s} {counts.get(topic, 0):6d}  {kind}')
+        return lines
+
+
+def open_bag(path, storage='mcap'):
+    """
+    Open a new bags.BagRecorder at ``path`` for the demo.
+
+    Like ``ros2 bag record -o``, refuse a path that exists, unless it is an
+    empty directory (which the bag then takes): raise ValueError.
+    """
+    from rehab_traj_planner.bags import BagRecorder
+    if os.path.isdir(path) and not os.listdir(path):
+        os.rmdir(path)
+    elif os.path.exists(path):
+        what = 'directory' if os.path.isdir(path) else 'file'
+        raise ValueError(f'bag directory {path} already exists as a non-empty {what}: '
+                         'give a new or empty directory')
+    return BagRecorder(path, storage=storage)
+
+
+def _reach_count(text):
+    value = int(text)
+    if not 1 <= value <= 9:
+        raise argparse.ArgumentTypeError(f'must be 1 to 9, got {value}')
+    return value
+
+
 def demo(argv):
     """
     Plan and execute the 9 paper reaches for the normal and the tight arm over ROS 2.
@@ -251,6 +362,8 @@ def demo(argv):
     each patient file through their parameter services, plans each reach
     through ~/plan and executes it on the mock robot, prints the table,
     shows trial-to-trial adaptation on one reach and writes the figures.
+    With --bag, records every plan (trajectory and hand path) and the mock
+    robot's joint states, of all trials, as a ROS 2 bag.
     """
     from rehab_traj_planner.patient import patient_from_parameters
     from rehab_traj_planner.postures import PAPER_REACHES, POSTURES
@@ -262,32 +375,65 @@ def demo(argv):
     parser.add_argument('--no-figures', action='store_true', help='print the tables only')
     parser.add_argument('--trials', type=int, default=5,
                         help='trials of the adaptation example (default 5, 0 to skip)')
+    parser.add_argument('--patients', nargs='+', choices=PATIENT_FILES,
+                        default=list(PATIENT_FILES),
+                        help='patient files to run, in order (default: all)')
+    parser.add_argument('--reaches', type=_reach_count, default=9,
+                        help="plan only the first N of the paper's 9 reaches (default 9)")
+    parser.add_argument('--bag', metavar='DIR',
+                        help='record the plans and joint states as a ROS 2 bag in DIR '
+                        '(new or empty)')
+    parser.add_argument('--bag-storage', choices=('mcap', 'sqlite3'), default='mcap',
+                        help='storage of the bag (default mcap)')
     argv = list(argv or [])
     split = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
     args = parser.parse_args(argv[:split])
+    reaches = PAPER_REACHES[:args.reaches]
 
     began = time.monotonic()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     results, patients = {}, {}
     ros_args = argv[split:] or ['--ros-args', '--log-level', 'warn']
-    with RosSession(domain_id=session_domain_id(11), args=['demo'] + ros_args) as session:
-        run = DemoRun(session, f'/demo_{os.getpid()}')
-        print(f'planner {run.planner.get_fully_qualified_name()} and mock robot '
-              f'{run.robot.get_fully_qualified_name()} started')
-        for name in PATIENT_FILES:
-            path = patient_file(name)
-            values = run.load_patient(path)
-            patient = patient_from_parameters(values)
-            patients[patient.name] = patient
-            rows = []
-            for start, goal in PAPER_REACHES:
-                row = run.reach(POSTURES[start], POSTURES[goal], patient)
-                rows.append((f'{start}-{goal}', row))
-            results[patient.name] = rows
-            print(_table(f'\n{patient.name} ({os.path.relpath(path)}): 9 paper reaches planned '
-                         'through ~/plan, executed on the mock robot', rows))
-        if args.trials > 0:
-            _adaptation_example(run, list(patients.values())[-1], args.trials)
+    bag = open_bag(args.bag, args.bag_storage) if args.bag else None
+    recorder = None
+    try:
+        with RosSession(domain_id=session_domain_id(11), args=['demo'] + ros_args) as session:
+            run = DemoRun(session, f'/demo_{os.getpid()}')
+            print(f'planner {run.planner.get_fully_qualified_name()} and mock robot '
+                  f'{run.robot.get_fully_qualified_name()} started')
+            if bag is not None:
+                recorder = DemoRecorder(session, run, bag)
+                print(f'recording {", ".join(recorder.types)} to the bag {bag.path}')
+            for name in args.patients:
+                path = patient_file(name)
+                values = run.load_patient(path)
+                patient = patient_from_parameters(values)
+                patients[patient.name] = patient
+                rows = []
+                for start, goal in reaches:
+                    row = run.reach(POSTURES[start], POSTURES[goal], patient)
+                    rows.append((f'{start}-{goal}', row))
+                results[patient.name] = rows
+                print(_table(f'\n{patient.name} ({os.path.relpath(path)}): {len(rows)} paper '
+                             'reaches planned through ~/plan, executed on the mock robot', rows))
+            if args.trials > 0:
+                _adaptation_example(run, list(patients.values())[-1], args.trials)
+            if recorder is not None and not recorder.wait_for(run.planned, run.trial_end_ns()):
+                print(f'warning: the bag misses some of the {run.planned} plans made or of '
+                      'their joint states', file=sys.stderr)
+    except KeyboardInterrupt:
+        if bag is not None:         # keep what was recorded, as ros2 bag record does
+            bag.close()
+        raise
+    except BaseException:
+        if bag is not None:
+            bag.abort()
+        raise
+    if bag is not None:
+        bag.close()
+        print()
+        for line in recorder.summary():
+            print(line)
     paths = [] if args.no_figures else _figures(args.out, results, patients)
     for path in paths:
         print(f'figure: {path}')

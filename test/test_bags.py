@@ -1,6 +1,7 @@
 """Plans and ROS 2 messages recorded as ROS 2 bags (rosbags) and read back."""
 
 import math
+import threading
 
 from builtin_interfaces.msg import Time
 from nav_msgs.msg import Path
@@ -140,6 +141,23 @@ def test_recorder_refuses_misuse(tmp_path):
     assert bags.read_bag(tmp_path / 'bag')[0][:3] == ('/a', 'sensor_msgs/msg/JointState', 1)
 
 
+@pytest.mark.parametrize('storage', bags.STORAGES)
+def test_recorder_writes_from_other_threads(tmp_path, storage):
+    # Executor callbacks write from their own threads; rosbags' sqlite3 connection may
+    # only be used in the thread that opened it, so the recorder keeps its own.
+    path = tmp_path / 'bag'
+    with bags.BagRecorder(path, storage=storage) as bag:
+        threads = [threading.Thread(target=bag.write, args=(f'/t{i}', JointState(), STAMP + i))
+                   for i in range(3)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert bag.counts == {'/t0': 1, '/t1': 1, '/t2': 1}
+    assert [record[:3] for record in bags.read_bag(path)] == [
+        (f'/t{i}', 'sensor_msgs/msg/JointState', STAMP + i) for i in range(3)]
+
+
 def test_recorder_aborts_on_error(tmp_path):
     path = tmp_path / 'bag'
     with pytest.raises(RuntimeError):
@@ -177,10 +195,11 @@ def test_recorder_records_live_topics(tmp_path, plan):
         traj_pub = talker.create_publisher(JointTrajectory, bags.PLAN_TRAJECTORY_TOPIC, 10)
         state_pub = talker.create_publisher(JointState, bags.JOINT_STATES_TOPIC, 10)
         path_pub.publish(hand_path)              # before the recorder subscribes: latched
+        seen = []
         with bags.BagRecorder(path) as bag:
             bag.record(listener, bags.PLAN_PATH_TOPIC, Path, latched=True)
             bag.record(listener, bags.PLAN_TRAJECTORY_TOPIC, JointTrajectory)
-            bag.record(listener, bags.JOINT_STATES_TOPIC, JointState)
+            bag.record(listener, bags.JOINT_STATES_TOPIC, JointState, callback=seen.append)
             ros.spin(talker)
             ros.spin(listener)
             assert wait_until(lambda: listener.count_publishers(bags.JOINT_STATES_TOPIC) == 1
@@ -192,6 +211,8 @@ def test_recorder_records_live_topics(tmp_path, plan):
                                              position=[0.01 * i, 0.5]))
             assert wait_until(lambda: bag.counts.get(bags.JOINT_STATES_TOPIC) == 10
                               and bag.counts.get(bags.PLAN_TRAJECTORY_TOPIC) == 1)
+            assert wait_until(lambda: len(seen) == 10)
+            assert [s.position[0] for s in seen] == [0.01 * i for i in range(10)]
             ros.close()
     records = bags.read_bag(path)
     by_topic = {}
