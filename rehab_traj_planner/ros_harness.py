@@ -10,6 +10,8 @@ and the mock robot publish.
 """
 
 import os
+import signal
+import subprocess
 import sys
 import threading
 import time
@@ -59,6 +61,16 @@ def run_node(node_class, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def stop_process(process, timeout=15.0):
+    """Stop a node process with SIGINT, as Ctrl-C would (kill it after ``timeout`` s)."""
+    process.send_signal(signal.SIGINT)
+    try:
+        return process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.wait()
 
 
 def session_domain_id(salt=0):

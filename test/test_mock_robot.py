@@ -2,7 +2,6 @@
 
 import itertools
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -20,7 +19,8 @@ from rehab_traj_planner.ros_cli import patient_file
 from rehab_traj_planner.ros_conversions import (diagnostic_values, joint_trajectory_to_arrays,
                                                 stamp_nanoseconds, tracking_error_from_msg)
 from rehab_traj_planner.ros_harness import (as_overrides, PlannerClient, RosSession,
-                                            session_domain_id, set_parameters, wait_until)
+                                            session_domain_id, set_parameters, stop_process,
+                                            wait_until)
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -221,12 +221,7 @@ def test_planner_and_mock_robot_as_separate_processes(tmp_path):
         ros.close()
         outputs = {}
         for name, process in processes.items():
-            process.send_signal(signal.SIGINT)
-            try:
-                code = process.wait(timeout=15.0)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                code = process.wait()
+            code = stop_process(process)
             logs[name].seek(0)
             outputs[name] = (code, logs[name].read())
             logs[name].close()

@@ -3,7 +3,6 @@
 import itertools
 import math
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -27,7 +26,7 @@ from rehab_traj_planner.ros_conversions import (check_planned_trajectory, diagno
                                                 joint_trajectory_to_arrays, path_to_arrays,
                                                 stamp_nanoseconds, validate_trajectory_msg)
 from rehab_traj_planner.ros_harness import (as_overrides, PlannerClient, RosSession,
-                                            session_domain_id, wait_until)
+                                            session_domain_id, stop_process, wait_until)
 from sensor_msgs.msg import JointState
 
 pytestmark = pytest.mark.ros
@@ -371,12 +370,7 @@ def test_the_planner_runs_as_its_own_process(tmp_path):
         assert stamp_nanoseconds(response.plan.poses[-1].header.stamp) == 720_000_000
     finally:
         ros.close()
-        process.send_signal(signal.SIGINT)
-        try:
-            code = process.wait(timeout=15.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            code = process.wait()
+        code = stop_process(process)
         log.seek(0)
         output = log.read()
         log.close()
