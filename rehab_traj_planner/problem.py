@@ -92,7 +92,8 @@ class JointSolution:
     What a solver returns: a joint motion that can be sampled at any time.
 
     ``evaluate(t)`` returns q, qd, qdd at times t in [0, duration].
-    ``history`` holds per-iteration records for convergence plots.
+    ``history`` holds per-iteration records for convergence plots, and
+    ``solve_time`` the solver's wall-clock time, s.
     """
 
     evaluate: object
@@ -101,3 +102,4 @@ class JointSolution:
     converged: bool
     message: str
     history: list
+    solve_time: float = math.nan

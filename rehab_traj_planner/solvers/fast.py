@@ -404,8 +404,6 @@ def solve_fast(problem, *, terms=None, max_iterations=50, tol=1e-10,
         base, phi = path.design(tt, 3)
         return tuple(base[m] + phi[m] @ c for m in range(3))
 
-    solution = JointSolution(evaluate=evaluate, cost=cost, iterations=iterations,
-                             converged=bool(ok and np.isfinite(cost)), message=message,
-                             history=history)
-    solution.solve_time = time.perf_counter() - start
-    return solution
+    return JointSolution(evaluate=evaluate, cost=cost, iterations=iterations,
+                         converged=bool(ok and np.isfinite(cost)), message=message,
+                         history=history, solve_time=time.perf_counter() - start)
