@@ -72,7 +72,7 @@ def minimum_jerk_hand_path(problem, t):
     return hand0 + s[:, None] * step, sd[:, None] * step, sdd[:, None] * step
 
 
-def minimum_jerk_motion(problem, t):
+def minimum_jerk_motion(problem, t, with_torque=True):
     """
     Return the joint motion and torque of the minimum-jerk hand path (the initial guess).
 
@@ -83,7 +83,7 @@ def minimum_jerk_motion(problem, t):
     # IK picks th1 in (-pi, pi]; keep the path continuous with the start posture.
     q[:, 0] += 2.0 * math.pi * np.round((problem.start[0] - q[0, 0]) / (2.0 * math.pi))
     q[:, 0] = np.unwrap(q[:, 0])
-    return q, qd, qdd, problem.torque(q, qd, qdd)
+    return q, qd, qdd, (problem.torque(q, qd, qdd) if with_torque else None)
 
 
 @dataclass

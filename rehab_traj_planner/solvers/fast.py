@@ -209,8 +209,7 @@ def _crossing_hessian(path, c, crossings):
     lever = mus.jacobian[muscle]                                  # (s, 2)
     _, kink = passive_force(mus.l0[muscle], mus.l0[muscle], mus.f0[muscle], mus.k_sh)
     dl_dt = np.einsum('si,si->s', lever, qd)
-    a = _lift(phi[:1])[:, :2, :]                                  # (s, 2, 2K)
-    dphi = np.einsum('si,sip->sp', lever, a)                      # D_m phi
+    dphi = (phi[0][:, :, None] * lever[:, None, :]).reshape(cuts.size, n)   # D_m phi
     scale = 2.0 * kink * np.einsum('si,si->s', tau, lever) / np.abs(dl_dt)
     return np.einsum('s,sp,sq->pq', scale, dphi, dphi)
 
@@ -282,15 +281,22 @@ def _torque_change_terms(path, c, order, fd_step=1e-6):
 _COST_TERMS = {'torque': _torque_terms, 'torque_change': _torque_change_terms}
 
 
+@functools.lru_cache(maxsize=8)
+def _fit_operator(terms, nodes):
+    """Least-squares operator from joint samples at the Gauss nodes to the coefficients c."""
+    tt, _ = _gauss(nodes)
+    return np.linalg.pinv(_chebvander(2.0 * tt - 1.0, terms + 3) @ _basis(terms)[0][1])
+
+
 def _initial_coefficients(path):
     """Least-squares fit of the minimum-jerk hand path (eq. 21) in joint space, else 0."""
     tt, _ = _gauss(path.quadrature_nodes)
     try:
-        q, _, _, _ = minimum_jerk_motion(path.problem, tt * path.tf)
+        q = minimum_jerk_motion(path.problem, tt * path.tf, with_torque=False)[0]
     except UnreachableError:
         return np.zeros((path.terms, 2))
-    base, phi = path.design(tt, 1, 'whole-fit')
-    return np.linalg.lstsq(phi[0], q - base[0], rcond=None)[0]
+    base, _ = path.design(tt, 1)
+    return _fit_operator(path.terms, path.quadrature_nodes) @ (q - base[0])
 
 
 def _newton(path, terms, c, max_iterations, tol):
@@ -392,7 +398,8 @@ def solve_fast(problem, *, terms=None, max_iterations=50, tol=1e-10,
     check = np.linspace(0.0, 1.0, 201)
     if check_times is not None:
         check = np.union1d(check, np.clip(np.asarray(check_times) / problem.duration, 0, 1))
-    q_check = path.design(check, 1)[0][0] + path.design(check, 1)[1][0] @ c
+    base, phi = path.design(check, 1)
+    q_check = base[0] + phi[0] @ c
     if ok and (np.any(q_check < problem.rom_lower) or np.any(q_check > problem.rom_upper)):
         c, cost, extra, ok, message = _constrained(path, terms_of, c, check)
         iterations += extra
