@@ -125,6 +125,19 @@ def _as_profile(t, v) -> Tuple[np.ndarray, np.ndarray]:
 # Curvature indices (eq. 25, Fig. 4a-e)
 # ----------------------------------------------------------------------------
 
+def _chord_frame(p: np.ndarray) -> Tuple[np.ndarray, np.ndarray, float]:
+    """Return (s, d, h) of a validated path; see :func:`chord_coordinates`."""
+    q = p - p[0]
+    chord = q[-1]
+    h = float(np.hypot(chord[0], chord[1]))
+    scale = float(np.max(np.abs(q)))
+    if h == 0.0 or h <= _CHORD_RTOL * scale:
+        raise ValueError('start and end points coincide: curvature indices undefined')
+    u = chord / h
+    n_left = np.array([-u[1], u[0]])
+    return q @ u, q @ n_left, h
+
+
 def chord_coordinates(hand) -> Tuple[np.ndarray, np.ndarray, float]:
     """
     Express a path in the chord frame of its start and end points.
@@ -148,33 +161,25 @@ def chord_coordinates(hand) -> Tuple[np.ndarray, np.ndarray, float]:
         On bad shape, non-finite values or start == end.
 
     """
-    p = _as_path(hand)
-    q = p - p[0]
-    chord = q[-1]
-    h = float(np.hypot(chord[0], chord[1]))
-    scale = float(np.max(np.abs(q)))
-    if h == 0.0 or h <= _CHORD_RTOL * scale:
-        raise ValueError('start and end points coincide: curvature indices undefined')
-    u = chord / h
-    n_left = np.array([-u[1], u[0]])
-    return q @ u, q @ n_left, h
+    return _chord_frame(_as_path(hand))
 
 
-def path_length(hand) -> float:
-    """Return the length of the polyline through the path samples (m)."""
-    p = _as_path(hand)
+# One private helper per index, on a validated path ``p`` and its chord
+# coordinates (s, d, h): the single-index functions and curvature_indices all
+# call these, so each formula is written once.
+
+def _length(p: np.ndarray) -> float:
+    """Return the polyline length of a validated path (m)."""
     return float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
 
 
-def normal_curvature(hand) -> float:
-    """Return NC, the path length over the start-end distance (eq. 25)."""
-    _, _, h = chord_coordinates(hand)
-    return path_length(hand) / h
+def _nc(p: np.ndarray, h: float) -> float:
+    """NC of eq. (25): path length over chord length."""
+    return _length(p) / h
 
 
-def maximum_curvature(hand) -> float:
-    """Return MxC, the max perpendicular distance to the start-end line (m)."""
-    _, d, _ = chord_coordinates(hand)
+def _mxc(d: np.ndarray) -> float:
+    """MxC: the largest |d| over the vertices (the maximum over the polyline)."""
     return float(np.max(np.abs(d)))
 
 
@@ -192,16 +197,15 @@ def _mid_offset(s: np.ndarray, d: np.ndarray, h: float) -> float:
     return float(d[i_br] + lam * (d[i_br + 1] - d[i_br]))
 
 
-def medium_curvature(hand) -> float:
-    """
-    Return MdC, the path-to-line distance at half the chord (m).
-
-    The path offset is taken where the path crosses the perpendicular bisector
-    of the chord (chord abscissa h/2), interpolated linearly between the two
-    bracketing samples; the first such crossing along the path is used.
-    """
-    s, d, h = chord_coordinates(hand)
+def _mdc(s: np.ndarray, d: np.ndarray, h: float) -> float:
+    """MdC: |d| where the path first crosses the perpendicular bisector of the chord."""
     return abs(_mid_offset(s, d, h))
+
+
+def _check_tc_method(tc_method: str) -> None:
+    """Raise ValueError unless ``tc_method`` is one of _TC_METHODS."""
+    if tc_method not in _TC_METHODS:
+        raise ValueError(f'tc_method must be one of {_TC_METHODS}, got {tc_method!r}')
 
 
 def _tc_chord(s: np.ndarray, d: np.ndarray) -> float:
@@ -215,6 +219,46 @@ def _tc_chord(s: np.ndarray, d: np.ndarray) -> float:
     # change, else (a^2 + b^2) / (2 (a + b)) (two triangles).
     seg_mean = np.where(same_side, 0.5 * total, (a * a + b * b) / (2.0 * safe))
     return float(np.sum(seg_mean * ds) / np.sum(ds))
+
+
+def _tc(s: np.ndarray, d: np.ndarray, tc_method: str) -> float:
+    """TC by ``tc_method`` (already checked): chord-averaged or the plain sample mean."""
+    if tc_method == 'samples':
+        return float(np.mean(np.abs(d)))
+    return _tc_chord(s, d)
+
+
+def _w(s: np.ndarray, d: np.ndarray) -> float:
+    """W: the shoelace area of path + chord in the chord frame, positive to the right."""
+    return float(0.5 * np.sum(s[:-1] * d[1:] - s[1:] * d[:-1]))
+
+
+def path_length(hand) -> float:
+    """Return the length of the polyline through the path samples (m)."""
+    return _length(_as_path(hand))
+
+
+def normal_curvature(hand) -> float:
+    """Return NC, the path length over the start-end distance (eq. 25)."""
+    p = _as_path(hand)
+    return _nc(p, _chord_frame(p)[2])
+
+
+def maximum_curvature(hand) -> float:
+    """Return MxC, the max perpendicular distance to the start-end line (m)."""
+    _, d, _ = chord_coordinates(hand)
+    return _mxc(d)
+
+
+def medium_curvature(hand) -> float:
+    """
+    Return MdC, the path-to-line distance at half the chord (m).
+
+    The path offset is taken where the path crosses the perpendicular bisector
+    of the chord (chord abscissa h/2), interpolated linearly between the two
+    bracketing samples; the first such crossing along the path is used.
+    """
+    return _mdc(*chord_coordinates(hand))
 
 
 def total_curvature(hand, tc_method: str = 'chord') -> float:
@@ -232,12 +276,9 @@ def total_curvature(hand, tc_method: str = 'chord') -> float:
         mean of |d| over the sample points.
 
     """
-    if tc_method not in _TC_METHODS:
-        raise ValueError(f'tc_method must be one of {_TC_METHODS}, got {tc_method!r}')
+    _check_tc_method(tc_method)
     s, d, _ = chord_coordinates(hand)
-    if tc_method == 'samples':
-        return float(np.mean(np.abs(d)))
-    return _tc_chord(s, d)
+    return _tc(s, d, tc_method)
 
 
 def whole_deviation(hand) -> float:
@@ -251,7 +292,7 @@ def whole_deviation(hand) -> float:
     positive.
     """
     s, d, _ = chord_coordinates(hand)
-    return float(0.5 * np.sum(s[:-1] * d[1:] - s[1:] * d[:-1]))
+    return _w(s, d)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,21 +330,15 @@ def curvature_indices(hand, tc_method: str = 'chord') -> CurvatureIndices:
     """
     Compute NC, MxC, MdC, TC and W of a hand path in one pass.
 
-    See :func:`total_curvature` for ``tc_method``.
+    The path is validated and put in its chord frame once; each index is the
+    same private helper its single-index function calls. See
+    :func:`total_curvature` for ``tc_method``.
     """
-    if tc_method not in _TC_METHODS:
-        raise ValueError(f'tc_method must be one of {_TC_METHODS}, got {tc_method!r}')
+    _check_tc_method(tc_method)
     p = _as_path(hand)
-    s, d, h = chord_coordinates(p)
-    length = float(np.sum(np.hypot(np.diff(s), np.diff(d))))
-    tc = float(np.mean(np.abs(d))) if tc_method == 'samples' else _tc_chord(s, d)
-    return CurvatureIndices(
-        nc=length / h,
-        mxc=float(np.max(np.abs(d))),
-        mdc=abs(_mid_offset(s, d, h)),
-        tc=tc,
-        w=float(0.5 * np.sum(s[:-1] * d[1:] - s[1:] * d[:-1])),
-    )
+    s, d, h = _chord_frame(p)
+    return CurvatureIndices(nc=_nc(p, h), mxc=_mxc(d), mdc=_mdc(s, d, h),
+                            tc=_tc(s, d, tc_method), w=_w(s, d))
 
 
 # ----------------------------------------------------------------------------

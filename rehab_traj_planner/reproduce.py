@@ -18,7 +18,8 @@ measured number or verdict is typed in. Only the paper's own numbers
 constants, as the references they are compared with.
 
 ``quick=True`` runs the gradient solver on S1-T1 only (normal arm), so the
-'J gradient' column is empty elsewhere; everything else is the full set.
+'J gradient' column is empty elsewhere, and skips the gradient runs at
+ITERATIONS_WEIGHT; everything else is the full set.
 SI units and radians throughout; degrees only in labels.
 """
 
@@ -65,6 +66,7 @@ FIELD_TOLERANCE = 0.10              # the field maximum 'agrees' within 10 %
 ITERATION_FACTOR = 2.0              # 'about 300' means within a factor of 2
 FIG5_REACH = ('S1', 'T1')
 FIG5_SLOW_FACTOR = 10.0             # Fig. 5 also shows a run with w 10x the solver's default
+ITERATIONS_WEIGHT = 60.0            # w of (B.7) whose iteration count is near the paper's 300
 
 FIGURES = {
     'fig02': ('fig02_passive_force.png', 'Fig. 2 - passive muscle force against length'),
@@ -123,6 +125,8 @@ class Results:
     l0_normal: np.ndarray            # computed l0,normal, m
     field: dict                      # th1, th2, hand, value of the tightness static field
     fig5: dict                       # gradient runs on S1-T1: weight -> JointSolution
+    # Gradient runs at ITERATIONS_WEIGHT, normal arm: name -> JointSolution (empty if quick).
+    weighted: dict = dataclasses.field(default_factory=dict)
     compute_time: float = 0.0
 
     def reach(self, arm, name):
@@ -154,16 +158,23 @@ class JerkMotion:
     rom_note: str                    # '' if it stays in the range of motion, else where not
 
 
-def _jerk_motion(patient, q0, q1, duration):
+def _problem(patient, start, goal):
+    """Return the ReachProblem of a Table 5 reach (posture names) for a patient."""
+    return ReachProblem(np.array(POSTURES[start]), np.array(POSTURES[goal]),
+                        TABLE5_DURATIONS[(start, goal)], patient.arm, patient.muscles,
+                        patient.rom_lower, patient.rom_upper)
+
+
+def _jerk_motion(patient, problem):
     """
     Return the minimum-jerk line of a reach, whether or not it stays in the range of motion.
 
-    plan_reach(cost='jerk') refuses a line that leaves the patient's range of
-    motion; the report shows it anyway, since it is what straight-line
+    The motion is problem.minimum_jerk_motion's, as plan_reach(cost='jerk')
+    plans it; but plan_reach refuses a line that leaves the patient's range
+    of motion, and the report shows it anyway, since it is what straight-line
     training asks for, and says where it leaves the range.
     """
-    problem = ReachProblem(q0, q1, duration, patient.arm, patient.muscles, patient.rom_lower,
-                           patient.rom_upper)
+    duration = problem.duration
     t = sample_times(duration, RATE)
     q, qd, _, tau = minimum_jerk_motion(problem, t)
     notes = []
@@ -181,10 +192,10 @@ def _jerk_motion(patient, q0, q1, duration):
 def _plan(start, goal, arm, gradient):
     """Plan one reach for one arm; return a Reach."""
     patient = ARMS[arm]
-    q0, q1 = np.array(POSTURES[start]), np.array(POSTURES[goal])
-    duration = TABLE5_DURATIONS[(start, goal)]
+    problem = _problem(patient, start, goal)
+    q0, q1, duration = problem.start, problem.goal, problem.duration
     fast = plan_reach(q0, q1, duration, patient=patient, rate=RATE)
-    jerk = _jerk_motion(patient, q0, q1, duration)
+    jerk = _jerk_motion(patient, problem)
     reach = Reach(name=reach_name(start, goal), arm=arm, duration=duration, fast=fast,
                   jerk=jerk, jerk_torque_cost=_torque_cost(jerk),
                   si_vs_jerk=similarity_index(fast.t, fast.speed, jerk.t, jerk.speed),
@@ -202,15 +213,19 @@ def _plan(start, goal, arm, gradient):
 
 def _fig5_runs():
     """Run the gradient solver on S1-T1 (normal arm) for each weight, recording the paths."""
-    start, goal = FIG5_REACH
-    problem = ReachProblem(np.array(POSTURES[start]), np.array(POSTURES[goal]),
-                           TABLE5_DURATIONS[FIG5_REACH], NORMAL.arm, NORMAL.muscles,
-                           NORMAL.rom_lower, NORMAL.rom_upper)
+    problem = _problem(NORMAL, *FIG5_REACH)
     default = float(gradient_solver.DEFAULT_WEIGHT)
     runs = {default: solve_gradient(problem, record_every=1),
             FIG5_SLOW_FACTOR * default: solve_gradient(problem, weight=FIG5_SLOW_FACTOR * default,
                                                        record_every=10, max_iterations=20000)}
     return problem, runs
+
+
+def _weighted_runs(weight=ITERATIONS_WEIGHT):
+    """Run the gradient solver at ``weight`` on the nine normal-arm reaches; name -> solution."""
+    return {reach_name(start, goal): solve_gradient(_problem(NORMAL, start, goal),
+                                                    weight=weight)
+            for part in PARTS.values() for start, goal in part}
 
 
 def compute(quick=False):
@@ -232,7 +247,8 @@ def compute(quick=False):
     results = Results(quick=bool(quick), reaches=reaches,
                       l0_normal=workspace_mean_lengths(PAPER_GEOMETRY, NORMAL.arm.length[0]),
                       field={'th1': th1, 'th2': th2, 'hand': hand, 'value': value},
-                      fig5={'problem': problem, 'runs': runs})
+                      fig5={'problem': problem, 'runs': runs},
+                      weighted={} if quick else _weighted_runs())
     results.compute_time = time.perf_counter() - began
     return results
 
@@ -491,12 +507,25 @@ def claim_iterations(results):
                 + f'. With w = {slow:g} ({slow / min(runs):g}x smaller steps) S1-T1 takes '
                 f'{runs[slow].iterations} iterations: the count is set by w, which the paper '
                 'does not give')
+    weighted = results.weighted
+    counts = [solution.iterations for solution in weighted.values()]
+    weighted_mean = float(np.mean(counts)) if counts else math.nan
+    if counts:
+        converged = sum(solution.converged for solution in weighted.values())
+        measured += (f'. At w = {ITERATIONS_WEIGHT:g} the {len(counts)} normal-arm reaches take '
+                     f'{weighted_mean:.0f} iterations on average ({min(counts)}-{max(counts)}, '
+                     f"{converged}/{len(counts)} converged), against the paper's about "
+                     f'{PAPER_ITERATIONS}')
     if results.quick:
-        measured += ' (quick mode: gradient solver on S1-T1 only)'
+        measured += (' (quick mode: gradient solver on S1-T1 only, and the runs at w = '
+                     f'{ITERATIONS_WEIGHT:g} on the nine normal-arm reaches skipped)')
     how = (f'mean iterations of the gradient solver (default settings) over the normal-arm '
            f'reaches; holds if within a factor {ITERATION_FACTOR:g} of {PAPER_ITERATIONS}')
     return _claim('iterations', f'The gradient algorithm needs about {PAPER_ITERATIONS} '
-                  'iterations on average', measured, holds, how, {'mean': mean})
+                  'iterations on average', measured, holds, how,
+                  {'mean': mean, 'weighted_mean': weighted_mean,
+                   'weighted_iterations': {name: solution.iterations
+                                           for name, solution in weighted.items()}})
 
 
 CLAIMS = (claim_straight, claim_most_curved, claim_peak_timing, claim_tightness_zones,

@@ -14,11 +14,11 @@ The simulated arm is the patient's two-link arm with their passive muscles
   velocities. The robot's total torque (feedforward + PD) is saturated at
   the patient profile's robot torque limit.
 
-The reference between samples is the quintic Hermite spline through the
-positions, velocities and accelerations of the samples, as
-joint_trajectory_controller interpolates. Before and after a trajectory
-the robot holds its set point and compensates the patient's static deficit
-(assist-as-needed on the holding torque).
+The reference between samples is the C2 quintic Hermite spline through the
+positions, velocities and accelerations of the samples
+(interpolation.QuinticHermite), as joint_trajectory_controller interpolates.
+Before and after a trajectory the robot holds its set point and compensates
+the patient's static deficit (assist-as-needed on the holding torque).
 
 Integration is fixed-step RK4 at ``rate`` Hz or faster (each trajectory
 segment is split into equal substeps no longer than 1/rate), so that the
@@ -32,6 +32,7 @@ import numpy as np
 
 from rehab_traj_planner.assistance import patient_torque, robot_feedforward
 from rehab_traj_planner.dynamics import forward_dynamics, inverse_dynamics
+from rehab_traj_planner.interpolation import QuinticHermite
 from rehab_traj_planner.kinematics import forward_kinematics
 
 HOLD_BLOCK = 0.01    # s, integration block while holding a set point
@@ -56,17 +57,6 @@ class Impedance:
         """PD torque around the set point, N m."""
         return (np.asarray(self.stiffness) * (q_des - q)
                 + np.asarray(self.damping) * (qd_des - qd))
-
-
-def _quintic_coefficients(h, p0, v0, a0, p1, v1, a1):
-    """Coefficients c0..c5 of the quintic Hermite segment on [0, h] (per joint)."""
-    h = h[:, None]
-    dp = p1 - p0
-    c3 = (20.0 * dp - (8.0 * v1 + 12.0 * v0) * h - (3.0 * a0 - a1) * h ** 2) / (2.0 * h ** 3)
-    c4 = (-30.0 * dp + (14.0 * v1 + 16.0 * v0) * h + (3.0 * a0 - 2.0 * a1) * h ** 2) / (
-        2.0 * h ** 4)
-    c5 = (12.0 * dp - 6.0 * (v1 + v0) * h - (a0 - a1) * h ** 2) / (2.0 * h ** 5)
-    return np.stack((p0, v0, 0.5 * a0, c3, c4, c5), axis=1)   # (n-1, 6, 2)
 
 
 class Reference:
@@ -105,12 +95,7 @@ class Reference:
         self.qd = fill(qd, q, 'velocities')
         self.qdd = fill(qdd, self.qd, 'accelerations')
         self.effort = np.zeros_like(q) if effort is None else fill(effort, None, 'effort')
-        if t.size > 1:
-            self._coef = _quintic_coefficients(np.diff(t), q[:-1], self.qd[:-1],
-                                               self.qdd[:-1], q[1:], self.qd[1:],
-                                               self.qdd[1:])
-        else:
-            self._coef = np.zeros((0, 6, 2))
+        self._spline = QuinticHermite(t, q, self.qd, self.qdd) if t.size > 1 else None
 
     @classmethod
     def from_state(cls, t, q, qd, qdd, effort, q_now, qd_now):
@@ -148,16 +133,7 @@ class Reference:
         out_qdd[after] = 0.0
         inside = ~after
         if np.any(inside):
-            idx = np.clip(np.searchsorted(self.t, times[inside], side='right') - 1, 0,
-                          self.t.size - 2)
-            s = (times[inside] - self.t[idx])[:, None]
-            c = self._coef[idx]
-            out_q[inside] = c[:, 0] + s * (c[:, 1] + s * (c[:, 2] + s * (
-                c[:, 3] + s * (c[:, 4] + s * c[:, 5]))))
-            out_qd[inside] = c[:, 1] + s * (2.0 * c[:, 2] + s * (
-                3.0 * c[:, 3] + s * (4.0 * c[:, 4] + s * 5.0 * c[:, 5])))
-            out_qdd[inside] = 2.0 * c[:, 2] + s * (
-                6.0 * c[:, 3] + s * (12.0 * c[:, 4] + s * 20.0 * c[:, 5]))
+            out_q[inside], out_qd[inside], out_qdd[inside] = self._spline(times[inside])
         return out_q, out_qd, out_qdd
 
     def effort_at(self, times):

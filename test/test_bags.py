@@ -3,21 +3,27 @@
 import math
 import threading
 
-from builtin_interfaces.msg import Time
-from nav_msgs.msg import Path
 import numpy as np
 import pytest
-from rclpy.serialization import deserialize_message
-from rehab_traj_planner import bags, plan_reach
-from rehab_traj_planner.assistance import robot_feedforward
-from rehab_traj_planner.cli import main
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS
-from rehab_traj_planner.postures import POSTURES
-from rosbags.interfaces import QosDurability
-from rosbags.rosbag2 import Reader
-from rosbags.typesys import get_typestore, Stores
-from sensor_msgs.msg import JointState
-from trajectory_msgs.msg import JointTrajectory
+
+# Every test here serialises messages with rclpy and writes or reads bags with rosbags, a
+# pip package that a plain ROS 2 workspace does not have: skip the module without either.
+pytest.importorskip('rclpy')
+pytest.importorskip('rosbags')
+
+from builtin_interfaces.msg import Time  # noqa: E402, I100
+from nav_msgs.msg import Path  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
+from rehab_traj_planner import bags, plan_reach  # noqa: E402
+from rehab_traj_planner.assistance import robot_feedforward  # noqa: E402
+from rehab_traj_planner.cli import main  # noqa: E402
+from rehab_traj_planner.patient import FLEXOR_TIGHTNESS  # noqa: E402
+from rehab_traj_planner.postures import POSTURES  # noqa: E402
+from rosbags.interfaces import QosDurability  # noqa: E402
+from rosbags.rosbag2 import Reader  # noqa: E402
+from rosbags.typesys import get_typestore, Stores  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 STAMP = 1_700_000_000_123_456_789
 

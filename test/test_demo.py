@@ -26,6 +26,8 @@ def _ns(stamp):
 @pytest.mark.ros
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_demo_records_plans_and_joint_states(tmp_path, capsys, storage):
+    pytest.importorskip('rclpy')        # the demo runs the two nodes
+    pytest.importorskip('rosbags')      # and records them (a pip package, not part of ROS)
     path = tmp_path / 'demo_bag'
     path.mkdir()                        # an empty directory is taken, like a new one
     assert main(['demo', '--patients', *PATIENTS, '--reaches', str(REACHES),

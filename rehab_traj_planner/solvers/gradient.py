@@ -30,9 +30,9 @@ import time
 
 import numpy as np
 from rehab_traj_planner.dynamics import state_jacobians
+from rehab_traj_planner.interpolation import QuinticHermite
 from rehab_traj_planner.kinematics import UnreachableError
 from rehab_traj_planner.problem import JointSolution, minimum_jerk_motion, minimum_jerk_profile
-from scipy.interpolate import PPoly
 from scipy.linalg import solveh_banded
 
 DEFAULT_STEPS = 300          # grid intervals: J within ~5e-8 of its h -> 0 limit
@@ -52,7 +52,15 @@ _C = np.array([0.0, 0.5, 0.5, 1.0])
 
 
 def _muscle_rows(muscles):
-    """Per enabled muscle (c1, c2, e, gain, rate): l - l0 = c1 th1 + c2 th2 + e, eq. (12)."""
+    """
+    Return, per enabled muscle, (c1, c2, e, gain, rate) as Python floats.
+
+    l - l0 = c1 th1 + c2 th2 + e is PassiveMuscles.crossing_coefficients()
+    (eq. 10 with the muscle's own l0), and on the stretched branch of eq. (12)
+    F = gain (exp(rate (l - l0)) - 1) with gain = F0 / (exp(Ksh) - 1) and
+    rate = Ksh / (0.5 l0), the constants of muscles.passive_force, from the
+    muscles' own l0, F0 and Ksh. Plain floats feed _scalar_dynamics.
+    """
     if muscles is None or not muscles.active:
         return ()
     gain = np.asarray(muscles.f0, dtype=float) / math.expm1(muscles.k_sh)
@@ -68,8 +76,18 @@ def _scalar_dynamics(arm):
 
     Eq. (18) with the formulas of dynamics.forward_dynamics (eqs. 3-9) and the
     passive torque -(dl/dth)^T F of the muscles in ``stretched`` (rows of
-    _muscle_rows), whose force is the l >= l0 branch of eq. (12). A scalar
-    version because the RK4 loop is sequential.
+    _muscle_rows), whose force is the l >= l0 branch of eq. (12). The
+    constants alpha, beta, delta (eqs. 7-9) and B (eq. 6) are the arm's own.
+
+    Why a scalar copy of dynamics.forward_dynamics: the forward RK4 pass is
+    sequential, 4 evaluations per step, 1200 per pass on the default grid,
+    and at least one pass per iteration. On one sample this function takes
+    about 1 us against about 30 us for the NumPy version (a 2 x 2 solve on
+    arrays), so a pass costs about 1 ms instead of about 37 ms, and an
+    iteration (about 4-5 ms now) would take about ten times longer. It also
+    takes the branch of eq. (12) as given (``stretched``), which the kink
+    handling needs and forward_dynamics does not offer. The tests check it
+    against forward_dynamics.
     """
     a, b, d = arm.alpha, arm.beta, arm.delta
     (b11, b12), (b21, b22) = arm.damping
@@ -221,7 +239,13 @@ def _stage_jacobians(arm, rows, q, qd, tau, stretched):
     df/dx (..., 4, 4) and df/dtau (..., 4, 2) on the branch of eq. (12) in ``stretched``.
 
     The rigid arm's part comes from dynamics.state_jacobians; the muscles add
-    their torque -(dl/dth)^T F and stiffness M^-1 d tau_muscles / d th.
+    their torque -(dl/dth)^T F and stiffness M^-1 d tau_muscles / d th. These
+    are PassiveMuscles.torque_and_stiffness, except that the branch of each
+    muscle is the one the forward sub-step integrated (``stretched``) rather
+    than the test l >= l0: a sub-step that ends on a kink crossing has l = l0
+    only to round-off, and the adjoint must linearise the formula that was
+    integrated to stay the exact derivative. The tests check it against
+    dynamics.state_jacobians away from the kink.
     """
     if not rows:
         return state_jacobians(arm, q, qd, tau)[1:]
@@ -307,22 +331,6 @@ def _mass_bands(n_nodes, h):
     bands[1] = 2.0 * h / 3.0
     bands[1, [0, -1]] = h / 3.0
     return bands
-
-
-def _quintic(t, q, qd, qdd):
-    """C2 piecewise quintic Hermite through the grid's q, qd, qdd (a PPoly over (..., 2))."""
-    h = np.diff(t)[:, None]
-    delta = q[1:] - q[:-1] - qd[:-1] * h - 0.5 * qdd[:-1] * h * h
-    dv = qd[1:] - qd[:-1] - qdd[:-1] * h
-    da = qdd[1:] - qdd[:-1]
-    c = np.empty((6,) + q[1:].shape)
-    c[0] = (6.0 * delta - 3.0 * dv * h + 0.5 * da * h * h) / h ** 5
-    c[1] = (-15.0 * delta + 7.0 * dv * h - da * h * h) / h ** 4
-    c[2] = (10.0 * delta - 4.0 * dv * h + 0.5 * da * h * h) / h ** 3
-    c[3] = 0.5 * qdd[:-1]
-    c[4] = qd[:-1]
-    c[5] = q[:-1]
-    return PPoly(c, t)
 
 
 def _initial_torque(problem, t):
@@ -488,12 +496,10 @@ def solve_gradient(problem, *, n_steps=None, weight=None, epsilon=DEFAULT_EPSILO
 def _result(problem, t, traj, history, clock, converged, message):
     """Package a forward pass as a JointSolution."""
     tf = float(problem.duration)
-    spline = _quintic(t, traj.states[:, :2], traj.states[:, 2:], traj.qdd)
-    velocity, acceleration = spline.derivative(1), spline.derivative(2)
+    spline = QuinticHermite(t, traj.states[:, :2], traj.states[:, 2:], traj.qdd)
 
     def evaluate(times):
-        tt = np.clip(np.asarray(times, dtype=float), 0.0, tf)
-        return spline(tt), velocity(tt), acceleration(tt)
+        return spline(np.clip(np.asarray(times, dtype=float), 0.0, tf))
 
     solution = JointSolution(evaluate=evaluate, cost=traj.cost, iterations=len(history) - 1,
                              converged=bool(converged), message=message, history=history)
