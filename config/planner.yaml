@@ -5,10 +5,13 @@ rehab_traj_planner:
   ros__parameters:
     joint_names: [shoulder, elbow]   # read-only: JointTrajectory and joint_states names
     frame_id: shoulder               # read-only: frame of request and path hand positions
-    default_duration: 0.0            # s; 0 = Table 5 (its duration, else the fitted law)
-    output_rate: 100.0               # Hz, samples of the trajectory and the path
+    default_duration: 0.0            # s; 0 = Table 5 (its duration, else the fitted law),
+                                     #   else 0.05..20
+    output_rate: 100.0               # Hz, >= 20: sparser samples, interpolated by the
+                                     #   controller, can overshoot the range of motion
     output_effort: true              # false for a position-only joint_trajectory_controller
-    solver: fast                     # fast | gradient (the paper's, Appendix B)
-    cost: torque                     # torque | torque_change | jerk
+    solver: fast                     # fast | gradient (the paper's, Appendix B; torque or
+                                     #   jerk cost only)
+    cost: torque                     # torque | torque_change (fast only) | jerk (closed form)
     start_velocity_tolerance: 0.1    # rad/s: a joint_states start faster than this is moving
     adaptation_key_tolerance: 0.02   # rad: start/goal match for the trial-to-trial adaptation

@@ -7,8 +7,9 @@ The robot supplies only the torque the patient cannot (no rclpy here):
   with the patient's voluntary capacity c (N m). The deficit is the part of
   tau_req beyond +-c: d = tau_req - clip(tau_req, -c, c).
 * The robot's feedforward on trial k of a reach is
-  tau_ff,k(t) = sat(a d(t) + u_k(t), tau_max), with the assistance level
-  a in [0, 1] and the robot's torque limit tau_max.
+  tau_ff,k(t) = sat(a (d(t) + u_k(t)), tau_max), with the assistance level
+  a in [0, 1] scaling the whole robot share (model-based and learned, so
+  a = 0 switches the assistance off) and the robot's torque limit tau_max.
 * u_k is learned from trial to trial by the error-based rule with forgetting
   of Emken et al. (2007): u_{k+1}(t) = f u_k(t) + g e_k(t), with the
   forgetting factor f < 1, the gain g (N m/rad) and e_k = q_plan - q_measured
@@ -17,6 +18,11 @@ The robot supplies only the torque the patient cannot (no rclpy here):
   direction of motion) the assistance grows; where they manage (e_k ~ 0) it
   decays by f per trial, so the patient has to take over. u is kept within
   +-tau_max (anti-windup).
+* What nobody supplies is reported, not hidden: the unmet torque is the
+  part of the deficit d the robot's torque leaves uncovered, because of the
+  robot's torque limit, an assistance level below 1 or learned assistance
+  below the model's deficit. assistance_shortfall() says how much, where and
+  why, in words for the clinician's engineer.
 
 Reaches are keyed by start and goal posture (rad) and duration (s), matched
 within a tolerance, so a reach re-planned from a measured joint state still
@@ -66,15 +72,16 @@ def patient_torque(required, capacity):
 
 def robot_feedforward(required, patient, learned=None):
     """
-    Assist-as-needed robot torque sat(a d + u, tau_max) for a plan's required torque.
+    Assist-as-needed robot torque sat(a (d + u), tau_max) for a plan's required torque.
 
     ``required`` is the plan's joint torque (n x 2, N m), ``patient`` a
     Patient (voluntary_capacity, assistance_level, max_robot_torque) and
     ``learned`` the adapted term u_k (n x 2, N m) or None for the first trial.
-    The result never exceeds the robot's torque limit.
+    The level a scales the learned term too: level 0 is no assistance at
+    all. The result never exceeds the robot's torque limit.
     """
     required = _samples(required, 'required torque')
-    share = patient.assistance_level * torque_deficit(required, patient.voluntary_capacity)
+    share = torque_deficit(required, patient.voluntary_capacity)
     if learned is not None:
         learned = _samples(learned, 'learned assistance')
         if learned.shape != required.shape:
@@ -82,7 +89,82 @@ def robot_feedforward(required, patient, learned=None):
                              f'the plan {required.shape}')
         share = share + learned
     limit = np.asarray(patient.max_robot_torque, dtype=float)
-    return np.clip(share, -limit, limit)
+    return np.clip(patient.assistance_level * share, -limit, limit)
+
+
+def unmet_torque(required, patient, robot):
+    """
+    Return the required torque neither the patient nor the robot supplies, N m (n x 2).
+
+    Per sample and joint this is required - clip(required, -c, c) - robot,
+    the deficit d less the robot's (saturated) torque, counted only as far
+    as the robot leaves d uncovered: a robot torque beyond the deficit (e.g.
+    learned assistance) leaves nothing unmet, and where d = 0 nothing is. It
+    has the sign of d.
+    """
+    required = _samples(required, 'required torque')
+    robot = _samples(robot, 'robot torque')
+    if robot.shape != required.shape:
+        raise ValueError(f'robot torque has shape {robot.shape}, the plan {required.shape}')
+    deficit = torque_deficit(required, patient.voluntary_capacity)
+    gap = deficit - robot
+    return np.where(deficit > 0.0, np.maximum(gap, 0.0),
+                    np.where(deficit < 0.0, np.minimum(gap, 0.0), 0.0))
+
+
+UNMET_TOLERANCE = 0.05   # N m; less unmet torque than this is not worth a warning
+JOINTS = ('shoulder', 'elbow')
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """How much of a plan's required torque is unmet (N m, per joint) and why."""
+
+    unmet: np.ndarray       # n x 2, unmet_torque()
+    peak: np.ndarray        # (2,) max |unmet| over the plan per joint
+    joint: int              # the joint with the largest unmet torque
+    robot_limited: bool     # the robot is at its torque limit where that joint's peak is
+    message: str            # '' when nothing worth a warning is unmet
+
+    def __bool__(self):
+        """Tell whether enough torque is unmet to warn about it."""
+        return bool(self.message)
+
+
+def assistance_shortfall(required, patient, robot, tolerance=UNMET_TOLERANCE):
+    """
+    Say how much of the required torque the patient and the robot leave unmet, and why.
+
+    ``required`` and ``robot`` are n x 2 (N m), the plan's torque and the
+    robot's feedforward (robot_feedforward()). The Shortfall's message is
+    empty when no joint has more than ``tolerance`` N m unmet; otherwise it
+    names the joint, the torque and the cause (the robot's torque limit,
+    assistance.level below 1, or learned assistance below the deficit) and
+    what to change.
+    """
+    unmet = unmet_torque(required, patient, robot)
+    peak = np.max(np.abs(unmet), axis=0) if unmet.size else np.zeros(2)
+    j = int(np.argmax(peak))
+    if unmet.size == 0 or peak[j] <= tolerance:
+        return Shortfall(unmet, peak, j, False, '')
+    i = int(np.argmax(np.abs(unmet[:, j])))
+    limit = float(patient.max_robot_torque[j])
+    robot_limited = abs(float(np.asarray(robot)[i, j])) >= limit * (1.0 - 1e-12)
+    amount = f'{peak[j]:.1f} N m of the {JOINTS[j]} torque this reach needs'
+    capacity = f"the patient's voluntary capacity is {patient.voluntary_capacity[j]:.1f} N m"
+    level = float(patient.assistance_level)
+    if robot_limited:
+        message = (f'the robot cannot supply {amount} (limit {limit:.1f} N m): give the reach '
+                   'more time or raise assistance.max_robot_torque')
+    elif level < 1.0:
+        message = (f'with assistance.level {level:g} nobody supplies {amount} ({capacity}): '
+                   'the patient may fall behind the plan; raise assistance.level or give the '
+                   'reach more time')
+    else:
+        message = (f'the learned assistance leaves {amount} unsupplied ({capacity}): '
+                   'the trial-to-trial adaptation found the patient doing more than the '
+                   'model expects')
+    return Shortfall(unmet, peak, j, robot_limited, message)
 
 
 def adapt(learned, error, forgetting, gain, limit):

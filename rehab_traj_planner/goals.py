@@ -16,13 +16,17 @@ fails with the original reason. A tolerance of 0 means the exact goal.
 import math
 
 import numpy as np
-from rehab_traj_planner.kinematics import forward_kinematics, inverse_kinematics, \
+from rehab_traj_planner.kinematics import forward_kinematics, inverse_kinematics, jacobian, \
     UnreachableError
 from scipy.optimize import least_squares
 
 
 def hand_to_posture(arm, hand, what='goal'):
-    """Joint posture (rad) of a hand point (m); ValueError naming ``what`` if out of reach."""
+    """
+    Joint posture (rad) of a hand point (m); ValueError naming ``what`` if out of reach.
+
+    inverse_kinematics already puts the shoulder angle into (-pi, pi].
+    """
     hand = np.asarray(hand, dtype=float)
     if hand.shape != (2,) or not np.all(np.isfinite(hand)):
         raise ValueError(f'{what} must be a finite hand position (x, y) in m')
@@ -30,11 +34,7 @@ def hand_to_posture(arm, hand, what='goal'):
         q = inverse_kinematics(arm, hand)
     except UnreachableError as err:
         raise UnreachableError(str(err).replace('hand point', what, 1)) from None
-    q = np.array(q, dtype=float)
-    q[0] = math.remainder(q[0], 2.0 * math.pi)
-    if q[0] <= -math.pi:
-        q[0] += 2.0 * math.pi
-    return q
+    return np.array(q, dtype=float)
 
 
 def nearest_feasible_posture(arm, hand, lower, upper):
@@ -52,10 +52,7 @@ def nearest_feasible_posture(arm, hand, lower, upper):
         return forward_kinematics(arm, q) - hand
 
     def jac(q):
-        a1, a12 = q[0], q[0] + q[1]
-        l1, l2 = arm.length
-        return np.array([[-l1 * math.sin(a1) - l2 * math.sin(a12), -l2 * math.sin(a12)],
-                         [l1 * math.cos(a1) + l2 * math.cos(a12), l2 * math.cos(a12)]])
+        return jacobian(arm, q)
 
     guesses = []
     l1, l2 = arm.length

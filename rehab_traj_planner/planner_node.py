@@ -14,12 +14,20 @@ Interfaces (relative names resolve in the node's namespace):
 * ``~/joint_trajectory`` (trajectory_msgs/JointTrajectory) and
   ``~/hand_path`` (nav_msgs/Path, transient local) on success only.
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): one status per request,
-  OK with the plan's figures or ERROR with the reason.
+  OK with the plan's figures; WARN with the same figures when the plan is
+  published but part of its required torque is unmet (beyond the patient's
+  capacity and the robot's share, key ``unmet_torque``); or ERROR with the
+  reason. Every trajectory passes joint_trajectory_controller's acceptance
+  rules (ros_conversions.validate_trajectory_msg) before it is published.
 * ``joint_states`` (sensor_msgs/JointState) in; ``tracking_error``
   (trajectory_msgs/JointTrajectory, the mock robot's trial report) in, for
-  the trial-to-trial adaptation of the assistance.
+  the trial-to-trial adaptation of the assistance. A report names its reach
+  by the planned positions it carries; it trains only the published
+  trajectory of that reach still awaiting its report.
 * service ``~/reset_adaptation`` (std_srvs/srv/Trigger): forget what was
-  learned (also done when ``patient_name`` changes).
+  learned. That is also done whenever a parameter changes that alters the
+  required torque or the assistance: ``patient_name``, ``arm.*``,
+  ``muscles.*`` or ``assistance.*``.
 
 Every patient parameter of patient.PARAMETERS is declared with its
 descriptor and can be changed live; each change is validated as a whole
@@ -40,9 +48,11 @@ from nav_msgs.srv import GetPlan
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
-from rehab_traj_planner.assistance import AdaptationMemory, robot_feedforward
+from rehab_traj_planner.assistance import (AdaptationMemory, assistance_shortfall,
+                                           robot_feedforward)
 from rehab_traj_planner.goals import resolve_goal, resolve_start
 from rehab_traj_planner.patient import PARAMETER_SPECS, patient_from_parameters
 from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
@@ -51,7 +61,8 @@ from rehab_traj_planner.problem import COSTS
 from rehab_traj_planner.ros_conversions import (
     declare_patient_parameters, diagnostic_array, hand_path_to_path, joint_state_arrays,
     MessageCache, parameter_descriptor, parameter_values, patient_parameter_values,
-    plan_to_joint_trajectory, python_value, stamp_nanoseconds, tracking_error_from_msg)
+    plan_to_joint_trajectory, python_value, stamp_nanoseconds, tracking_error_from_msg,
+    tracking_set_point_from_msg, validate_trajectory_msg)
 from rehab_traj_planner.ros_harness import run_node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -59,6 +70,13 @@ from trajectory_msgs.msg import JointTrajectory
 
 NODE_NAME = 'rehab_traj_planner'
 STATUS_NAME = 'rehab_traj_planner: plan'
+MIN_DURATION = 0.05      # s, plan_reach's shortest reach
+MIN_OUTPUT_RATE = 20.0   # Hz, see the output_rate description
+GRADIENT_COSTS = ('torque', 'jerk')   # the gradient solver's cost; jerk is a closed form
+MAX_PENDING = 32         # published trajectories awaiting their tracking report
+# Parameters whose change alters the required torque or the assistance: the
+# learned assistance is forgotten when any of them changes.
+ADAPTATION_KEYS = ('patient_name', 'arm.', 'muscles.', 'assistance.')
 
 # name: (default, kind, description, minimum, maximum, read_only)
 NODE_PARAMETERS = {
@@ -70,17 +88,29 @@ NODE_PARAMETERS = {
                  -math.inf, math.inf, True),
     'default_duration': (0.0, 'double',
                          'Reach duration, s, when the request stamps give none; 0 uses Table 5 '
-                         '(its duration for a paper reach, else the law fitted to it).',
+                         '(its duration for a paper reach, else the law fitted to it). '
+                         'Otherwise 0.05..20 s, the durations the planner can plan: values '
+                         'between 0 and 0.05 s are rejected.',
                          0.0, 20.0, False),
-    'output_rate': (100.0, 'double', 'Sample rate of the published trajectory and path, Hz.',
-                    1.0, 1000.0, False),
+    'output_rate': (100.0, 'double',
+                    'Sample rate of the published trajectory and path, Hz, at least 20: a '
+                    'joint_trajectory_controller interpolates between the published samples '
+                    'with splines, and between samples much further apart the interpolated '
+                    "motion can overshoot the patient's range of motion that the plan itself "
+                    'keeps.',
+                    MIN_OUTPUT_RATE, 1000.0, False),
     'output_effort': (True, 'bool',
                       'Fill JointTrajectory effort with the assist-as-needed robot torque; false '
                       'for a position-only controller, which rejects effort.',
                       -math.inf, math.inf, False),
-    'solver': ('fast', 'string', "Optimal-control solver: 'fast' or 'gradient' (the paper's).",
+    'solver': ('fast', 'string',
+               "Optimal-control solver: 'fast' or 'gradient' (the paper's, Appendix B). The "
+               "gradient algorithm implements the 'torque' cost only: with it, cost 'jerk' (a "
+               "closed form, no solver needed) is accepted and 'torque_change' is rejected.",
                -math.inf, math.inf, False),
-    'cost': ('torque', 'string', "Cost: 'torque' (the paper's), 'torque_change' or 'jerk'.",
+    'cost': ('torque', 'string',
+             "Cost: 'torque' (the paper's), 'torque_change' (solver 'fast' only) or 'jerk' "
+             '(the minimum-jerk hand path, a closed form for either solver).',
              -math.inf, math.inf, False),
     'start_velocity_tolerance': (0.1, 'double',
                                  'Largest joint speed, rad/s, at which a start from '
@@ -119,30 +149,54 @@ class Settings:
                              f"got '{values['solver']}'")
         if values['cost'] not in COSTS:
             raise ValueError(f"cost must be one of {', '.join(COSTS)}, got '{values['cost']}'")
+        if values['solver'] == 'gradient' and values['cost'] not in GRADIENT_COSTS:
+            raise ValueError(f"solver 'gradient' implements the 'torque' cost (and 'jerk' is a "
+                             f"closed form), not '{values['cost']}': use solver 'fast' for it")
         for name in ('default_duration', 'output_rate', 'start_velocity_tolerance',
                      'adaptation_key_tolerance'):
             value = values[name]
             low, high = NODE_PARAMETERS[name][3:5]
             if not (math.isfinite(value) and low <= value <= high):
                 raise ValueError(f'{name} = {value} must be in [{low:g}, {high:g}]')
-        if values['output_rate'] <= 0.0:
-            raise ValueError('output_rate must be > 0 Hz')
+        if 0.0 < values['default_duration'] < MIN_DURATION:
+            raise ValueError(f"default_duration = {values['default_duration']:g} s is too short: "
+                             f'0 (Table 5) or {MIN_DURATION:g}..20 s')
         return cls(names, values['frame_id'], float(values['default_duration']),
                    float(values['output_rate']), bool(values['output_effort']),
                    values['solver'], values['cost'], float(values['start_velocity_tolerance']),
                    float(values['adaptation_key_tolerance']))
 
 
-@dataclass
+@dataclass(eq=False)      # compared by identity
 class PendingTrial:
-    """The last published trajectory, awaiting the robot's tracking report."""
+    """A published trajectory of one reach, awaiting the robot's tracking report."""
 
     start: np.ndarray
     goal: np.ndarray
     duration: float
     t: np.ndarray
+    positions: np.ndarray    # the published positions, which a report carries back
     learned: np.ndarray
     patient: object
+
+    def same_reach(self, start, goal, duration):
+        """Tell whether this trial is of the reach start -> goal (rad) in duration (s)."""
+        return (np.array_equal(self.start, start) and np.array_equal(self.goal, goal)
+                and abs(self.duration - duration) <= 1e-6)
+
+    def matches(self, t, set_point):
+        """Tell whether a report's times (s) and planned positions (rad) are of this trial."""
+        return (t.size == self.t.size and set_point.shape == self.positions.shape
+                and self.same_reach(set_point[0], set_point[-1], t[-1])
+                and np.max(np.abs(t - self.t)) <= 1e-6
+                and np.max(np.abs(set_point - self.positions)) <= 1e-9)
+
+
+def _adaptation_changed(old, new):
+    """Tell whether two profiles differ in anything the learned assistance depends on."""
+    return any(old.parameters.get(name) != new.parameters.get(name)
+               for name in set(old.parameters) | set(new.parameters)
+               if name.startswith(ADAPTATION_KEYS))
 
 
 class RequestError(ValueError):
@@ -159,16 +213,19 @@ class PlannerNode(Node):
         Raises ValueError when the initial parameters are not a valid profile.
         """
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, kind, description, low, high, read_only) in \
-                NODE_PARAMETERS.items():
-            self.declare_parameter(name, default, parameter_descriptor(
-                description, kind, low, high, read_only))
-        declare_patient_parameters(self)
+        try:
+            for name, (default, kind, description, low, high, read_only) in \
+                    NODE_PARAMETERS.items():
+                self.declare_parameter(name, default, parameter_descriptor(
+                    description, kind, low, high, read_only))
+            declare_patient_parameters(self)
+        except ParameterException as err:     # e.g. outside its descriptor's range
+            raise ValueError(str(err)) from None
         self._lock = threading.Lock()
         self._settings = Settings.from_values(self._node_values())
         self._patient = patient_from_parameters(patient_parameter_values(self))
         self._memory = AdaptationMemory(tolerance=self._settings.adaptation_key_tolerance)
-        self._pending = None
+        self._pending = []          # PendingTrial, oldest first
         self._joint_state = None
         self._cache = MessageCache()
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -210,9 +267,9 @@ class PlannerNode(Node):
             self.get_logger().error(f'parameter change {reason}')
             return SetParametersResult(successful=False, reason=reason)
         with self._lock:
-            if patient.name != self._patient.name:
+            if _adaptation_changed(self._patient, patient):
                 self._memory.reset()
-                self._pending = None
+                self._pending.clear()
             self._memory.tolerance = settings.adaptation_key_tolerance
             self._patient, self._settings = patient, settings
         if patient_change:
@@ -239,31 +296,35 @@ class PlannerNode(Node):
 
     def _on_tracking_error(self, msg):
         with self._lock:
-            pending, settings = self._pending, self._settings
-        if pending is None:
-            self.get_logger().warn('tracking report without a pending trajectory: ignored')
-            return
+            settings = self._settings
         try:
             t, error, _ = tracking_error_from_msg(msg, settings.joint_names)
+            set_point = tracking_set_point_from_msg(msg, settings.joint_names)
         except ValueError as err:
             self.get_logger().warn(f'malformed tracking report ignored: {err}')
             return
-        if t.size != pending.t.size or np.max(np.abs(t - pending.t)) > 1e-6:
-            self.get_logger().warn('tracking report does not match the last published '
-                                   'trajectory (other sample times): ignored')
+        if set_point is None or t.size < 2:
+            self.get_logger().warn('tracking report without the planned positions it refers '
+                                   'to (accelerations): it names no reach, ignored')
             return
         if not np.all(np.isfinite(error)):
             self.get_logger().warn('tracking report with non-finite errors ignored')
             return
-        patient = pending.patient
         with self._lock:
-            if self._pending is not pending:
-                return
-            history = self._memory.update(pending.start, pending.goal, pending.duration,
-                                          pending.t, pending.learned, error,
-                                          patient.forgetting_factor, patient.adaptation_gain,
-                                          patient.max_robot_torque)
-            self._pending = None
+            pending = next((p for p in self._pending if p.matches(t, set_point)), None)
+            if pending is None:
+                history = None
+            else:
+                patient = pending.patient
+                history = self._memory.update(pending.start, pending.goal, pending.duration,
+                                              pending.t, pending.learned, error,
+                                              patient.forgetting_factor,
+                                              patient.adaptation_gain, patient.max_robot_torque)
+                self._pending.remove(pending)
+        if history is None:
+            self.get_logger().warn('tracking report of no published trajectory awaiting one '
+                                   '(another reach, or forgotten): ignored')
+            return
         rms = np.degrees(np.sqrt(np.mean(error ** 2, axis=0)))
         self.get_logger().info(
             f'trial {history.trials} of this reach: RMS tracking error {rms[0]:.2f} deg '
@@ -273,7 +334,7 @@ class PlannerNode(Node):
         with self._lock:
             count = len(self._memory)
             self._memory.reset()
-            self._pending = None
+            self._pending.clear()
         response.success = True
         response.message = f'forgot the learned assistance of {count} reach(es)'
         return response
@@ -347,17 +408,30 @@ class PlannerNode(Node):
             with self._lock:
                 learned, trials = self._memory.learned(q0, q1, duration, plan.t)
             effort = robot_feedforward(plan.tau, patient, learned)
-            self._check_envelope(plan, effort, patient)
+            shortfall = assistance_shortfall(plan.tau, patient, effort)
             trajectory = plan_to_joint_trajectory(
                 plan, settings.joint_names, effort if settings.output_effort else None, q0, q1,
                 self._cache)
+            self._check_publishable(trajectory, plan, effort, settings)
             path = hand_path_to_path(plan.t, plan.hand, settings.frame_id, self._cache)
-            self._trajectory_pub.publish(trajectory)
-            self._path_pub.publish(path)
+            positions = plan.q.copy()
+            positions[0], positions[-1] = q0, q1
+            pending = PendingTrial(q0, q1, duration, plan.t, positions, learned, patient)
+            # Await the report before publishing: it may come back at once.
             with self._lock:
-                self._pending = PendingTrial(q0, q1, duration, plan.t, learned, patient)
+                self._pending = [p for p in self._pending if not p.same_reach(
+                    q0, q1, duration)][-(MAX_PENDING - 1):] + [pending]
+            try:
+                self._trajectory_pub.publish(trajectory)
+            except Exception:
+                with self._lock:
+                    if pending in self._pending:
+                        self._pending.remove(pending)
+                raise
+            self._path_pub.publish(path)
             response.plan = path
-            self._report_success(plan, effort, patient, settings, trials, notes, began)
+            self._report_success(plan, effort, shortfall, patient, settings, trials, notes,
+                                 began)
         except (ValueError, PlanningError) as err:
             self._report_failure(str(err), request, patient, began)
         except Exception as err:   # keep serving whatever went wrong
@@ -367,21 +441,24 @@ class PlannerNode(Node):
         return response
 
     @staticmethod
-    def _check_envelope(plan, effort, patient):
-        """Never publish outside the range of motion, velocity limit or robot torque limit."""
-        if np.any(plan.q < patient.rom_lower) or np.any(plan.q > patient.rom_upper):
-            raise PlanningError("refusing to publish: the plan leaves this patient's range of "
-                                'motion')
-        if np.any(np.abs(plan.qd) > patient.max_joint_velocity):
-            raise PlanningError("refusing to publish: the plan exceeds this patient's joint "
-                                'velocity limit')
-        if np.any(np.abs(effort) > patient.max_robot_torque):
-            raise PlanningError('refusing to publish: the assistance exceeds the robot torque '
-                                'limit')
+    def _check_publishable(trajectory, plan, effort, settings):
+        """
+        Refuse a trajectory joint_trajectory_controller would reject, or a non-finite plan.
+
+        The range of motion and the joint-speed limit are plan_reach's to
+        check (it raises PlanningError); the robot's torque limit is kept by
+        robot_feedforward, and what it leaves unmet is reported, not refused.
+        """
         if not all(np.all(np.isfinite(a)) for a in (plan.q, plan.qd, plan.qdd, effort)):
             raise PlanningError('refusing to publish: the plan is not finite')
+        errors = validate_trajectory_msg(trajectory, list(settings.joint_names),
+                                         effort_command_interface=settings.output_effort)
+        if errors:
+            raise PlanningError('refusing to publish: joint_trajectory_controller would reject '
+                                f'the trajectory: {errors[0]}')
 
-    def _report_success(self, plan, effort, patient, settings, trials, notes, began):
+    def _report_success(self, plan, effort, shortfall, patient, settings, trials, notes,
+                        began):
         assist = np.max(np.abs(effort), axis=0)
         values = {
             'patient': patient.name, 'solver': plan.solver, 'cost_function': plan.cost_name,
@@ -393,6 +470,9 @@ class PlannerNode(Node):
             'max_assist_torque': float(np.max(assist)),
             'max_assist_torque_shoulder': float(assist[0]),
             'max_assist_torque_elbow': float(assist[1]),
+            'unmet_torque': float(np.max(shortfall.peak)),
+            'unmet_torque_shoulder': float(shortfall.peak[0]),
+            'unmet_torque_elbow': float(shortfall.peak[1]),
             'adaptation_trial': trials,
             'start_deg': np.degrees(plan.start).round(2).tolist(),
             'goal_deg': np.degrees(plan.goal).round(2).tolist(),
@@ -404,9 +484,14 @@ class PlannerNode(Node):
                    f'{plan.metrics.peak_speed:.2f} m/s, max assist {np.max(assist):.2f} N m')
         if 'goal_moved' in notes:
             message += f", goal moved {notes['goal_moved'] * 1000.0:.0f} mm into reach"
+        level = DiagnosticStatus.OK
+        if shortfall:
+            level = DiagnosticStatus.WARN
+            message = f'{shortfall.message} ({message})'
+            self.get_logger().warn(f'plan published with unmet torque: {shortfall.message}')
         self._diagnostics_pub.publish(diagnostic_array(
             self.get_clock().now().to_msg(), STATUS_NAME, self.get_fully_qualified_name(),
-            DiagnosticStatus.OK, message, values))
+            level, message, values))
         self.get_logger().debug(message)
 
     def _report_failure(self, reason, request, patient, began):

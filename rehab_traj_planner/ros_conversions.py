@@ -4,13 +4,16 @@ Conversions between the core library and ROS 2 messages and parameters.
 * Plan -> trajectory_msgs/JointTrajectory (positions, velocities,
   accelerations, assist-as-needed effort) and hand path -> nav_msgs/Path.
 * JointTrajectory -> arrays for the mock robot, and a TrialReport <->
-  the tracking-error JointTrajectory the mock robot reports after a trial.
+  the tracking-error JointTrajectory the mock robot reports after a trial
+  (errors, and the planned positions they refer to, which name the reach).
 * diagnostic_msgs/DiagnosticArray for one status.
 * Patient parameters: ParameterDescriptors built from patient.PARAMETERS,
   and the flat value snapshot patient_from_parameters() validates.
 * The acceptance check of joint_trajectory_controller (ros2_controllers,
-  Jazzy: JointTrajectoryController::validate_trajectory_msg), used by the
-  tests and by the planner before it publishes.
+  Jazzy: JointTrajectoryController::validate_trajectory_msg), which the
+  planner runs on every trajectory before it publishes it (and the mock
+  robot on every trajectory it receives); check_planned_trajectory adds
+  the planner's own promises, an independent check for the tests.
 """
 
 import array
@@ -201,33 +204,54 @@ def joint_trajectory_to_arrays(msg, joint_names):
 
 # -- tracking reports --------------------------------------------------------
 
-def trial_report_to_msg(report, joint_names):
+def tracking_report_to_msg(t, error, set_point, joint_names, velocity_error=None,
+                           feedforward=None):
     """
-    Build the mock robot's tracking-error report, a JointTrajectory.
+    Build a tracking-error report, the JointTrajectory a trial is reported with.
 
-    One point per executed trajectory sample, at the same time_from_start:
-    positions = q_planned - q_measured (rad), velocities = qd_planned -
-    qd_measured (rad/s), effort = the robot feedforward applied (N m).
+    One point per executed trajectory sample, at its time_from_start ``t``
+    (s): positions = the tracking error q_planned - q_measured (rad),
+    velocities = qd_planned - qd_measured (rad/s, empty if None),
+    accelerations = the planned positions ``set_point`` the error is measured
+    from (rad; they name the reach, so the planner never credits a report to
+    another reach of the same duration), effort = the robot feedforward
+    applied (N m, empty if None). All arrays are n x 2 in joint order.
     """
     msg = JointTrajectory()
     msg.joint_names = list(joint_names)
+    error = np.asarray(error, dtype=float)
+    set_point = np.asarray(set_point, dtype=float)
+    empty = np.zeros((len(t), 0))
+    velocity_error = empty if velocity_error is None else np.asarray(velocity_error, float)
+    feedforward = empty if feedforward is None else np.asarray(feedforward, float)
     points = []
-    error, velocity_error = report.error, report.velocity_error
-    for i, ti in enumerate(report.t):
+    for i, ti in enumerate(t):
         point = JointTrajectoryPoint()
         point.positions = float_array(error[i])
         point.velocities = float_array(velocity_error[i])
-        point.effort = float_array(report.feedforward[i])
+        point.accelerations = float_array(set_point[i])
+        point.effort = float_array(feedforward[i])
         point.time_from_start = duration_msg(ti)
         points.append(point)
     msg.points = points
     return msg
 
 
+def trial_report_to_msg(report, joint_names):
+    """Build the mock robot's tracking report of a simulation.TrialReport (see above)."""
+    return tracking_report_to_msg(report.t, report.error, report.q_des, joint_names,
+                                  report.velocity_error, report.feedforward)
+
+
 def tracking_error_from_msg(msg, joint_names):
     """Return the times (s), position error (rad, n x 2) and feedforward of a report."""
     t, error, _, _, effort = joint_trajectory_to_arrays(msg, joint_names)
     return t, error, effort
+
+
+def tracking_set_point_from_msg(msg, joint_names):
+    """Return the planned positions (rad, n x 2) a report's errors refer to, None if absent."""
+    return joint_trajectory_to_arrays(msg, joint_names)[3]
 
 
 # -- diagnostics -------------------------------------------------------------

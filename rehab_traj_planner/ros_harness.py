@@ -26,7 +26,7 @@ from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rehab_traj_planner.ros_conversions import time_msg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -198,8 +198,9 @@ class PlannerClient(Node):
             self.create_subscription(JointTrajectory, 'tracking_error', self._store('reports'),
                                      10)
         if 'joint_states' in record:
+            # A trial's states can come in one burst (real_time_factor 0): keep them all.
             self.create_subscription(JointState, 'joint_states', self._store('joint_states'),
-                                     qos_profile_sensor_data)
+                                     QoSProfile(depth=1000))
         self.plan_client = self.create_client(GetPlan, f'{planner}/plan')
         self.reset_client = self.create_client(Trigger, f'{robot}/reset')
         self.reset_adaptation_client = self.create_client(

@@ -5,9 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from rehab_traj_planner.assistance import (adapt, AdaptationMemory, patient_torque,
-                                           robot_feedforward, torque_deficit)
-from rehab_traj_planner.patient import NORMAL, patient_from_parameters
+from rehab_traj_planner import plan_reach
+from rehab_traj_planner.assistance import (adapt, AdaptationMemory, assistance_shortfall,
+                                           patient_torque, robot_feedforward, torque_deficit,
+                                           unmet_torque)
+from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
+from rehab_traj_planner.postures import POSTURES, TABLE5_DURATIONS
 
 
 def _patient(**assistance):
@@ -46,6 +49,65 @@ def test_feedforward_scales_with_level_and_never_exceeds_the_robot_limit():
     assert np.all(np.abs(ff) <= full.max_robot_torque)
     with pytest.raises(ValueError, match='shape'):
         robot_feedforward(required, full, learned[:2])
+
+
+def test_level_scales_the_learned_assistance_too():
+    required = np.array([[10.0, -2.0], [30.0, -20.0], [-4.5, 3.5]])
+    learned = np.array([[2.0, -2.0], [0.0, 0.0], [1.0, 1.0]])
+    # Level 0 switches the assistance off, learned or not.
+    off = _patient(voluntary_capacity=[4.0, 3.0], level=0.0)
+    assert np.all(robot_feedforward(required, off, learned) == 0.0)
+    # tau_robot = sat(a (d + u), tau_max).
+    half = _patient(voluntary_capacity=[4.0, 3.0], level=0.5, max_robot_torque=[15.0, 10.0])
+    np.testing.assert_allclose(robot_feedforward(required, half, learned),
+                               [[4.0, -1.0], [13.0, -8.5], [0.25, 0.75]])
+
+
+def test_unmet_torque_is_what_neither_the_patient_nor_the_robot_supplies():
+    required = np.array([[10.0, -2.0], [30.0, -20.0], [-4.5, 3.5], [1.0, 0.0]])
+    limited = _patient(voluntary_capacity=[4.0, 3.0], level=1.0, max_robot_torque=[2.0, 2.0])
+    robot = robot_feedforward(required, limited)
+    unmet = unmet_torque(required, limited, robot)
+    np.testing.assert_allclose(unmet, [[4.0, 0.0], [24.0, -15.0], [0.0, 0.0], [0.0, 0.0]])
+    # It closes the balance: patient (within capacity) + robot + unmet = required.
+    np.testing.assert_allclose(patient_torque(required, limited.voluntary_capacity) + robot
+                               + unmet, required)
+    # Unlimited robot at level 1: nothing unmet; learned assistance beyond the deficit
+    # (or where there is none) does not count as unmet.
+    full = _patient(voluntary_capacity=[4.0, 3.0], level=1.0, max_robot_torque=[100.0, 100.0])
+    deficit = torque_deficit(required, full.voluntary_capacity)
+    learned = np.where(deficit != 0.0, np.sign(deficit), 1.0)
+    assert np.all(unmet_torque(required, full, robot_feedforward(required, full)) == 0.0)
+    assert np.all(unmet_torque(required, full,
+                               robot_feedforward(required, full, learned)) == 0.0)
+    assert not assistance_shortfall(required, full, robot_feedforward(required, full))
+    # Half the assistance leaves half the deficit unmet.
+    half = _patient(voluntary_capacity=[4.0, 3.0], level=0.5, max_robot_torque=[100.0, 100.0])
+    np.testing.assert_allclose(
+        unmet_torque(required, half, robot_feedforward(required, half)),
+        0.5 * torque_deficit(required, half.voluntary_capacity))
+    shortfall = assistance_shortfall(required, half, robot_feedforward(required, half))
+    assert shortfall and not shortfall.robot_limited
+    assert shortfall.message.startswith('with assistance.level 0.5 nobody supplies 13.0 N m '
+                                        'of the shoulder torque this reach needs')
+
+
+def test_the_robot_torque_limit_leaves_torque_unmet_on_a_tight_reach():
+    patient = patient_from_parameters({**FLEXOR_TIGHTNESS.parameters,
+                                       'assistance.max_robot_torque': [2.0, 2.0]})
+    plan = plan_reach(POSTURES['S3'], POSTURES['T3'], TABLE5_DURATIONS['S3', 'T3'], patient)
+    robot = robot_feedforward(plan.tau, patient)
+    shortfall = assistance_shortfall(plan.tau, patient, robot)
+    assert shortfall and shortfall.robot_limited and shortfall.joint == 0
+    assert shortfall.peak[0] == pytest.approx(4.58, abs=0.01)
+    assert shortfall.peak[1] == pytest.approx(0.84, abs=0.01)
+    assert shortfall.message == (
+        'the robot cannot supply 4.6 N m of the shoulder torque this reach needs (limit 2.0 '
+        'N m): give the reach more time or raise assistance.max_robot_torque')
+    # More time, less torque: the same reach in 1.5 s leaves much less unmet.
+    slow = plan_reach(POSTURES['S3'], POSTURES['T3'], 1.5, patient)
+    assert assistance_shortfall(slow.tau, patient, robot_feedforward(slow.tau, patient)).peak[
+        0] < 2.0
 
 
 def test_robot_supplies_only_what_the_patient_cannot():

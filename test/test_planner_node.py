@@ -17,17 +17,21 @@ from rehab_traj_planner import plan_reach
 from rehab_traj_planner.assistance import robot_feedforward
 from rehab_traj_planner.goals import hand_to_posture
 from rehab_traj_planner.kinematics import forward_kinematics
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, read_parameter_file
+from rehab_traj_planner.patient import (FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters,
+                                        read_parameter_file)
 from rehab_traj_planner.planner_node import PlannerNode
+from rehab_traj_planner.planning import sample_times
 from rehab_traj_planner.postures import (default_duration, PAPER_REACHES, POSTURES,
                                          TABLE5_DURATIONS)
 from rehab_traj_planner.ros_cli import patient_file
 from rehab_traj_planner.ros_conversions import (check_planned_trajectory, diagnostic_values,
                                                 joint_trajectory_to_arrays, path_to_arrays,
-                                                stamp_nanoseconds, validate_trajectory_msg)
+                                                stamp_nanoseconds, tracking_report_to_msg,
+                                                validate_trajectory_msg)
 from rehab_traj_planner.ros_harness import (as_overrides, PlannerClient, RosSession,
                                             session_domain_id, stop_process, wait_until)
 from sensor_msgs.msg import JointState
+import yaml
 
 pytestmark = pytest.mark.ros
 JOINTS = ['shoulder', 'elbow']
@@ -67,6 +71,27 @@ class Rig:
         time.sleep(wait)
         return {name: self.client.count(name) for name in names}
 
+    def trial(self, start, goal, duration=None):
+        """Plan a paper reach; returns (status, the published JointTrajectory)."""
+        seen = self.client.count('trajectories')
+        _, status = self.plan(hand(self.planner.patient, start),
+                              hand(self.planner.patient, goal), duration=duration)
+        assert status.level != DiagnosticStatus.ERROR, status.message
+        assert self.client.wait_for_count('trajectories', seen + 1, 5.0)
+        return status, self.client.last('trajectories')
+
+    def trials(self, start, goal, duration=None):
+        """Return how many tracking reports a paper reach has learned from."""
+        if duration is None:
+            duration = TABLE5_DURATIONS[start, goal]
+        return self.planner.adaptation_trials(POSTURES[start], POSTURES[goal], duration)
+
+
+def report_of(trajectory, error=0.05):
+    """Return the tracking report of a trajectory tracked with a constant error (rad)."""
+    t, q, _, _, _ = joint_trajectory_to_arrays(trajectory, JOINTS)
+    return tracking_report_to_msg(t, np.full(q.shape, error), q, JOINTS)
+
 
 @pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS], ids=lambda p: p.name)
 def test_round_trip_of_all_nine_paper_reaches(session, patient):
@@ -104,6 +129,7 @@ def test_round_trip_of_all_nine_paper_reaches(session, patient):
         _, q, qd, _, eff = joint_trajectory_to_arrays(msg, JOINTS)
         np.testing.assert_allclose(q, expected.q, atol=1e-9)
         np.testing.assert_allclose(eff, effort, atol=1e-9)
+        assert float(values['unmet_torque']) == 0.0
     assert rig.client.count('paths') >= 1
     assert rig.quiet()['plan_status'] == len(PAPER_REACHES)     # one status per request
 
@@ -249,8 +275,11 @@ def test_a_parameter_change_alters_the_next_plan_and_bad_values_are_rejected(ses
 
 
 def test_the_patient_files_load_with_params_file():
-    # In the root namespace: a file keyed 'rehab_traj_planner:' names /rehab_traj_planner.
+    # The patient files are keyed '/**', so they apply to every node they are given to
+    # (the planner and the mock robot); here the planner in the root namespace.
     path = patient_file('flexor_tightness')
+    with open(path, encoding='utf-8') as stream:
+        assert list(yaml.safe_load(stream)) == ['/**']
     ros = RosSession(domain_id=session_domain_id(),
                      args=['test', '--ros-args', '--params-file', path])
     try:
@@ -376,3 +405,144 @@ def test_the_planner_runs_as_its_own_process(tmp_path):
         log.close()
     assert code == 0, output
     assert 'plan request failed: goal (0.90, 0.10) m is out of reach' in output
+
+
+def test_unmet_torque_is_published_with_a_warning(session):
+    limited = {**FLEXOR_TIGHTNESS.parameters, 'assistance.max_robot_torque': [2.0, 2.0]}
+    rig = Rig(session, limited)
+    status, msg = rig.trial('S3', 'T3')
+    values = diagnostic_values(status)
+    # Published, but the clinician's engineer is told the robot cannot cover the need.
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message.startswith(
+        'the robot cannot supply 4.6 N m of the shoulder torque this reach needs (limit 2.0 '
+        'N m): give the reach more time or raise assistance.max_robot_torque')
+    assert float(values['unmet_torque']) == pytest.approx(4.58, abs=0.01)
+    assert float(values['unmet_torque_shoulder']) == pytest.approx(4.58, abs=0.01)
+    assert float(values['unmet_torque_elbow']) == pytest.approx(0.84, abs=0.01)
+    assert validate_trajectory_msg(msg, JOINTS) == []
+    patient = patient_from_parameters(limited)
+    start, goal = (hand_to_posture(patient.arm, hand(patient, p)) for p in ('S3', 'T3'))
+    assert check_planned_trajectory(msg, JOINTS, start, goal, patient) == []
+    assert float(values['max_assist_torque']) == pytest.approx(2.0)
+    # The robot's limit is enough for another reach: OK, nothing unmet.
+    status, _ = rig.trial('S1', 'T1')
+    assert status.level == DiagnosticStatus.OK
+    assert float(diagnostic_values(status)['unmet_torque']) == 0.0
+
+
+def test_assistance_level_zero_switches_the_assistance_off_even_after_learning(session):
+    rig = Rig(session, {**FLEXOR_TIGHTNESS.parameters, 'assistance.level': 0.0})
+    _, msg = rig.trial('S1', 'T3')
+    rig.planner._on_tracking_error(report_of(msg, 0.1))
+    assert rig.trials('S1', 'T3') == 1
+    status, msg = rig.trial('S1', 'T3')
+    values = diagnostic_values(status)
+    assert int(values['adaptation_trial']) == 1
+    assert float(values['max_assist_torque']) == 0.0
+    assert all(list(p.effort) == [0.0, 0.0] for p in msg.points)
+    # Level 0 leaves the patient's whole deficit unmet, and says so.
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message.startswith('with assistance.level 0 nobody supplies')
+
+
+def test_a_change_that_alters_the_torque_or_assistance_forgets_what_was_learned(session):
+    rig = Rig(session)
+    keep = [('max_joint_velocity', [6.0, 6.0]), ('output_rate', 200.0),
+            ('range_of_motion.upper', [2.0, 2.3]), ('patient_name', 'normal')]
+    forget = [('arm.mass', [2.1, 1.9]), ('muscles.f0', [110.0] * 6),
+              ('muscles.enabled', [True] + [False] * 5), ('assistance.adaptation_gain', 10.0),
+              ('assistance.level', 0.8), ('arm.height', 1.8), ('patient_name', 'someone')]
+    for (name, value), forgets in [(k, False) for k in keep] + [(f, True) for f in forget]:
+        _, msg = rig.trial('S1', 'T3')
+        rig.planner._on_tracking_error(report_of(msg))
+        assert rig.trials('S1', 'T3') >= 1
+        assert rig.planner.set_parameters([Parameter(name, value=value)])[0].successful, name
+        assert (rig.trials('S1', 'T3') == 0) == forgets, name
+
+
+def test_a_report_trains_only_its_own_reach(session):
+    rig = Rig(session)
+    # Two reaches of the same duration are published before either is reported.
+    _, first = rig.trial('S1', 'T3', duration=0.8)
+    _, second = rig.trial('S2', 'T2', duration=0.8)
+    rig.planner._on_tracking_error(report_of(first))        # the late report of the first
+    assert rig.trials('S1', 'T3', 0.8) == 1 and rig.trials('S2', 'T2', 0.8) == 0
+    rig.planner._on_tracking_error(report_of(first))        # a duplicate trains nothing
+    assert rig.trials('S1', 'T3', 0.8) == 1
+    rig.planner._on_tracking_error(report_of(second))
+    assert rig.trials('S2', 'T2', 0.8) == 1
+    # A report that does not say which reach it is of trains nothing.
+    _, third = rig.trial('S2', 'T2', duration=0.8)
+    bare = report_of(third)
+    for point in bare.points:
+        point.accelerations = []
+    rig.planner._on_tracking_error(bare)
+    assert rig.trials('S2', 'T2', 0.8) == 1
+    # A report that comes back before publish() returns still finds its trial.
+    publisher = rig.planner._trajectory_pub
+
+    class Echo:
+        def publish(self, msg):
+            publisher.publish(msg)
+            rig.planner._on_tracking_error(report_of(msg))
+    rig.planner._trajectory_pub = Echo()
+    try:
+        rig.trial('S3', 'T1', duration=0.8)
+    finally:
+        rig.planner._trajectory_pub = publisher
+    assert rig.trials('S3', 'T1', 0.8) == 1
+
+
+def test_unusable_node_parameters_are_rejected(session):
+    rig = Rig(session)
+    invalid = [
+        ([('solver', 'gradient'), ('cost', 'torque_change')], "solver 'gradient' implements"),
+        ([('default_duration', 0.01)], 'default_duration = 0.01 s is too short'),
+    ]
+    for values, reason in invalid:
+        result = rig.planner.set_parameters_atomically(
+            [Parameter(name, value=value) for name, value in values])
+        assert not result.successful and reason in result.reason, result.reason
+    assert rig.planner.set_parameters([Parameter('cost', value='torque_change')])[0].successful
+    result = rig.planner.set_parameters([Parameter('solver', value='gradient')])[0]
+    assert not result.successful and "solver 'gradient' implements" in result.reason
+    assert rig.planner.settings.solver == 'fast'
+    # Gradient with the closed-form jerk cost is usable, and so are 0 and 0.05 s.
+    assert all(r.successful for r in rig.planner.set_parameters(
+        [Parameter('cost', value='jerk'), Parameter('solver', value='gradient'),
+         Parameter('default_duration', value=0.05), Parameter('default_duration', value=0.0)]))
+    # Samples sparser than 20 Hz are refused.
+    assert not rig.planner.set_parameters([Parameter('output_rate', value=10.0)])[0].successful
+    assert rig.planner.set_parameters([Parameter('output_rate', value=20.0)])[0].successful
+    _, status = rig.plan(hand(NORMAL, 'S2'), hand(NORMAL, 'T2'))
+    assert status.level == DiagnosticStatus.OK, status.message
+    assert diagnostic_values(status)['cost_function'] == 'jerk'
+    assert int(diagnostic_values(status)['samples']) == sample_times(0.72, 20.0).size
+    # The same values refuse to start the node, with the reason.
+    invalid.append(([('output_rate', 10.0)], 'output_rate out of range Min: 20.0'))
+    for values, reason in invalid:
+        with pytest.raises(ValueError, match=reason):
+            PlannerNode(context=session.context, namespace='/bad_settings',
+                        parameter_overrides=as_overrides(dict(values)))
+
+
+def test_a_trajectory_the_controller_would_reject_is_never_published(session, monkeypatch):
+    import rehab_traj_planner.planner_node as planner_node
+    build = planner_node.plan_to_joint_trajectory
+
+    def moving_at_the_end(*args, **kwargs):
+        msg = build(*args, **kwargs)
+        msg.points[-1].velocities = [0.0, 0.01]
+        return msg
+    rig = Rig(session)
+    monkeypatch.setattr(planner_node, 'plan_to_joint_trajectory', moving_at_the_end)
+    before = rig.quiet()
+    response, status = rig.plan(hand(NORMAL, 'S1'), hand(NORMAL, 'T3'))
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message.startswith('refusing to publish: joint_trajectory_controller would '
+                                     'reject the trajectory: Velocity of last trajectory point')
+    assert len(response.plan.poses) == 0
+    after = rig.quiet()
+    assert after['trajectories'] == before['trajectories']
+    assert after['paths'] == before['paths']

@@ -16,7 +16,8 @@ from rehab_traj_planner.ros_conversions import (
     check_planned_trajectory, diagnostic_array, diagnostic_values, duration_msg,
     hand_path_to_path, joint_state_arrays, joint_trajectory_to_arrays, MessageCache,
     path_to_arrays, patient_parameter_descriptors, plan_to_joint_trajectory,
-    stamp_nanoseconds, tracking_error_from_msg, trial_report_to_msg, validate_trajectory_msg)
+    stamp_nanoseconds, tracking_error_from_msg, tracking_report_to_msg,
+    tracking_set_point_from_msg, trial_report_to_msg, validate_trajectory_msg)
 from rehab_traj_planner.simulation import Reference, simulate_trial
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -187,6 +188,17 @@ def test_trial_report_round_trip(plan):
     np.testing.assert_allclose(t, plan.t, atol=1e-9)
     np.testing.assert_allclose(error, report.error)
     np.testing.assert_allclose(applied, report.feedforward)
+    # The report carries the planned positions it refers to: they name the reach.
+    set_point = tracking_set_point_from_msg(msg, JOINTS)
+    np.testing.assert_array_equal(set_point, plan.q)
+    assert list(msg.points[0].accelerations) == [float(v) for v in plan.q[0]]
+    bare = tracking_report_to_msg(plan.t, report.error, plan.q, JOINTS)
+    assert all(len(p.velocities) == len(p.effort) == 0 for p in bare.points)
+    np.testing.assert_array_equal(tracking_set_point_from_msg(bare, JOINTS), plan.q)
+    old_style = trial_report_to_msg(report, JOINTS)
+    for point in old_style.points:
+        point.accelerations = []
+    assert tracking_set_point_from_msg(old_style, JOINTS) is None
 
 
 def test_diagnostics_and_joint_states():

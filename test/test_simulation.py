@@ -159,11 +159,12 @@ def test_assistance_fades_once_the_patient_covers_the_need():
 
 
 def test_pure_emken_assistance_decays_by_the_forgetting_factor():
-    # Nothing is given up front (level 0): all assistance is learned. Once the
-    # patient manages alone, each trial keeps only f of it (plus g times a tiny error).
-    patient = patient_from_parameters({'assistance.level': 0.0})
+    # The profile expects no deficit (a large capacity): all assistance is learned.
+    # Once the patient manages alone, each trial keeps only f of it (plus g times a
+    # tiny error).
+    patient = patient_from_parameters({'assistance.voluntary_capacity': [200.0, 200.0]})
     plan = _plan(patient)
-    weak, strong = 0.3 * patient.voluntary_capacity, 1e6 * np.ones(2)
+    weak, strong = 0.3 * NORMAL.voluntary_capacity, 1e6 * np.ones(2)
     rows = _trials(patient, plan, [weak] * 4 + [strong] * 5)
     assistance = rows[:, 1]
     assert assistance[0] == 0.0 and np.all(np.diff(assistance[:5]) > 0.0)
