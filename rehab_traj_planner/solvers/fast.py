@@ -26,8 +26,9 @@ from rehab_traj_planner.problem import JointSolution, minimum_jerk_motion
 from scipy.optimize import minimize
 
 
-DEFAULT_TERMS = 10        # polynomial terms per joint, no muscles
-KINKED_TERMS = 16         # with muscles: the kink of eq. (12) makes q jump
+DEFAULT_TERMS = 10        # polynomial terms per joint, no muscles, reaches up to 1 s
+TERMS_PER_DOUBLING = 6    # slower reaches have sharper end layers: more terms per doubling
+KINKED_TERMS = 16         # with muscles: the kink of eq. (12) makes d4q/dt4 jump
 QUADRATURE_NODES = 32     # least Gauss nodes over the whole movement (none at a kink)
 CROSSING_GRID = 129       # samples that bracket the l = l0 crossings
 
@@ -174,7 +175,8 @@ class _Path:
         for a, b in zip(edges[:-1], edges[1:]):
             if b - a < 1e-12:
                 continue
-            x, w = _gauss(max(8, int(math.ceil(self.quadrature_nodes * (b - a)))))
+            x, w = _gauss(max(self.terms // 2 + 6,
+                              int(math.ceil(self.quadrature_nodes * (b - a)))))
             xs.append(a + (b - a) * x)
             ws.append((b - a) * w)
         return np.concatenate(xs), np.concatenate(ws), None, (cuts, muscle)
@@ -346,20 +348,28 @@ def _newton(path, terms, c, max_iterations, tol):
 
 
 def _constrained(path, terms, c, check_tt):
-    """Re-solve with the range of motion as linear constraints on c (SLSQP)."""
+    """
+    Re-solve with the range of motion as linear constraints on c (SLSQP).
+
+    Each row is divided by the window T^2 (1 - T)^2 that every basis term
+    carries, so that rows near the ends stay well conditioned when the start
+    or goal lies on the boundary; the end points themselves are fixed.
+    """
     problem = path.problem
+    check_tt = check_tt[(check_tt > 0.0) & (check_tt < 1.0)]
     base, phi = path.design(check_tt, 1)
+    window = (check_tt * (1.0 - check_tt)) ** 2
     rows, lows = [], []
     for j in range(2):
         a = np.zeros((check_tt.size, path.terms, 2))
-        a[:, :, j] = phi[0]
+        a[:, :, j] = phi[0] / window[:, None]
         a = a.reshape(check_tt.size, -1)
         if np.isfinite(problem.rom_lower[j]):
             rows.append(a)
-            lows.append(problem.rom_lower[j] - base[0][:, j])
+            lows.append((problem.rom_lower[j] - base[0][:, j]) / window)
         if np.isfinite(problem.rom_upper[j]):
             rows.append(-a)
-            lows.append(base[0][:, j] - problem.rom_upper[j])
+            lows.append((base[0][:, j] - problem.rom_upper[j]) / window)
     a_mat, b_vec = np.vstack(rows), np.concatenate(lows)
     shape = c.shape
 
@@ -377,6 +387,18 @@ def _constrained(path, terms, c, check_tt):
         str(result.message)
 
 
+def default_terms(problem):
+    """
+    Return the polynomial terms per joint that keep J within ~1e-5 of the optimum.
+
+    Measured on the paper's reaches at 1-5 times their durations: 10 terms
+    (16 with muscles) up to 1 s, and 6 more for every doubling of the duration.
+    """
+    base = KINKED_TERMS if problem.muscles_active else DEFAULT_TERMS
+    doublings = max(0, math.ceil(math.log2(problem.duration)))
+    return base + TERMS_PER_DOUBLING * doublings
+
+
 def solve_fast(problem, *, terms=None, max_iterations=50, tol=1e-10,
                check_times=None):
     """
@@ -390,7 +412,7 @@ def solve_fast(problem, *, terms=None, max_iterations=50, tol=1e-10,
                          f'not {problem.cost!r}')
     start = time.perf_counter()
     if terms is None:
-        terms = KINKED_TERMS if problem.muscles_active else DEFAULT_TERMS
+        terms = default_terms(problem)
     path = _Path(problem, terms)
     terms_of = _COST_TERMS[problem.cost]
     c = _initial_coefficients(path)
