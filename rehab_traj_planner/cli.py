@@ -7,6 +7,7 @@ Angles are degrees only here, for humans; everything inside is in radians.
 import argparse
 import json
 import math
+import re
 import sys
 
 import numpy as np
@@ -16,6 +17,9 @@ from rehab_traj_planner.patient import load_patient, NORMAL
 from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
 from rehab_traj_planner.postures import default_duration, parse_posture
 from rehab_traj_planner.problem import COSTS
+
+
+NEGATIVE_POSTURE = re.compile(r'^-\d[\d.]*,')
 
 
 def _patient(path):
@@ -38,7 +42,8 @@ def _plan_command(args):
         sys.stdout.write('\n')
         return
     m = plan.metrics
-    print(f'{args.start} -> {args.goal}  patient {plan.patient_name}  solver {plan.solver}  '
+    print(f'{args.start.strip()} -> {args.goal.strip()}  patient {plan.patient_name}  '
+          f'solver {plan.solver}  '
           f'cost {plan.cost_name}')
     print(f'duration {plan.duration:.3f} s  J {plan.cost:.6g}  iterations {plan.iterations}  '
           f'solve {plan.solve_time * 1e3:.1f} ms')
@@ -147,9 +152,10 @@ def main(argv=None):
         args = argparse.Namespace(run=_ros_command(ROS_COMMANDS[argv[0]][0]),
                                   ros_args=argv[1:])
     else:
-        # argparse cannot take '--ros-args ...' as a REMAINDER: hand it over untouched.
-        split = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
-        args = build_parser().parse_args(argv[:split])
+        # A posture such as '-20,0' is a value, not an option: a leading space keeps
+        # argparse from reading it as one (parse_posture strips it).
+        argv = [' ' + a if NEGATIVE_POSTURE.match(a) else a for a in argv]
+        args = build_parser().parse_args(argv)
     try:
         result = args.run(args)
     except (ValueError, PlanningError) as err:

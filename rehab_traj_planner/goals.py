@@ -91,8 +91,7 @@ def resolve_goal(patient, hand, tolerance=0.0):
     if not (math.isfinite(tolerance) and tolerance >= 0.0):
         raise ValueError(f'tolerance must be a distance >= 0 m, got {tolerance}')
     try:
-        q = hand_to_posture(patient.arm, hand, 'goal')
-        patient.check_posture(q, 'goal')
+        q = patient.check_posture(hand_to_posture(patient.arm, hand, 'goal'), 'goal')
         return q, 0.0
     except ValueError as err:
         if tolerance <= 0.0 or not np.all(np.isfinite(np.asarray(hand, dtype=float))):
@@ -109,6 +108,4 @@ def resolve_goal(patient, hand, tolerance=0.0):
 
 def resolve_start(patient, hand):
     """Start posture (rad) for a hand point; no tolerance applies to the start."""
-    q = hand_to_posture(patient.arm, hand, 'start')
-    patient.check_posture(q, 'start')
-    return q
+    return patient.check_posture(hand_to_posture(patient.arm, hand, 'start'), 'start')

@@ -61,7 +61,7 @@ PARAMETERS = (
                   'Nominal passive force F0 of eq. (12), N, same muscle order. Table 3.',
                   N_MUSCLES, 0.0, 5000.0),
     ParameterSpec('muscles.k_sh', 'double', 1.0, 'Shape factor K_sh of eq. (12). Table 2.',
-                  minimum=0.0, maximum=20.0, exclusive_minimum=True),
+                  minimum=0.0, maximum=10.0, exclusive_minimum=True),
     ParameterSpec('range_of_motion.lower', 'double[]', [_D(-20.0), 0.0],
                   'Lowest shoulder and elbow angle this patient may reach, rad.', 2,
                   -math.pi, math.pi),
@@ -87,6 +87,7 @@ PARAMETERS = (
 )
 PARAMETER_SPECS = {spec.name: spec for spec in PARAMETERS}
 PATIENT_GROUPS = ('arm.', 'muscles.', 'range_of_motion.', 'assistance.')
+POSTURE_SLACK = 1e-9   # rad of round-off accepted at a range-of-motion bound
 
 
 def _is_patient_key(name):
@@ -158,16 +159,32 @@ class Patient:
                                     self.k_sh)
 
     def check_posture(self, q, what='posture'):
-        """Raise ValueError if a posture lies outside this patient's range of motion."""
+        """
+        Return a posture inside this patient's range of motion, or raise ValueError.
+
+        A posture within POSTURE_SLACK of a bound (round-off, e.g. from inverse
+        kinematics of a hand point on the boundary) is moved onto the bound.
+        """
         q = np.asarray(q, dtype=float)
         if q.shape != (2,) or not np.all(np.isfinite(q)):
             raise ValueError(f'{what} must be two finite joint angles in rad, got {q.tolist()}')
         for i, joint in enumerate(('shoulder', 'elbow')):
-            if not (self.rom_lower[i] <= q[i] <= self.rom_upper[i]):
+            lower, upper = self.rom_lower[i], self.rom_upper[i]
+            if not (lower - POSTURE_SLACK <= q[i] <= upper + POSTURE_SLACK):
+                bound = lower if q[i] < lower else upper
                 raise ValueError(
-                    f"{what}: {joint} {math.degrees(q[i]):.0f} deg is outside this patient's "
-                    f'range {math.degrees(self.rom_lower[i]):.0f}..'
-                    f'{math.degrees(self.rom_upper[i]):.0f} deg')
+                    f'{what}: {joint} {_degrees_apart(q[i], bound)} deg is outside this '
+                    f"patient's range {math.degrees(lower):.0f}..{math.degrees(upper):.0f} deg")
+        return np.clip(q, self.rom_lower, self.rom_upper)
+
+
+def _degrees_apart(angle, bound):
+    """Format an angle in degrees with the fewest decimals that tell it from ``bound``."""
+    value, limit = math.degrees(angle), math.degrees(bound)
+    for decimals in range(5):
+        if round(value, decimals) != round(limit, decimals):
+            break
+    return f'{value:.{decimals}f}'
 
 
 def default_parameters():
@@ -195,9 +212,16 @@ def patient_from_parameters(values):
         raise ValueError('range_of_motion: the elbow must stay within 0..180 deg (right arm)')
     if params['assistance.forgetting_factor'] >= 1.0:
         raise ValueError('assistance.forgetting_factor must be < 1 so old assistance fades')
+    damping = np.reshape(params['arm.damping'], (2, 2))
+    if abs(damping[0, 1] - damping[1, 0]) > 1e-12:
+        raise ValueError(f'arm.damping must be symmetric (b12 = b21, a viscous joint damping), '
+                         f'got b12 = {damping[0, 1]:g}, b21 = {damping[1, 0]:g} N m s')
     if params['arm.height'] > 0.0:
-        arm = arm_from_anthropometry(params['arm.height'], params['arm.body_mass'],
-                                     params['arm.sex'], damping=params['arm.damping'])
+        try:
+            arm = arm_from_anthropometry(params['arm.height'], params['arm.body_mass'],
+                                         params['arm.sex'], damping=params['arm.damping'])
+        except ValueError as err:
+            raise ValueError(f'arm.height, arm.body_mass, arm.sex: {err}') from None
     else:
         arm = ArmParameters(length=tuple(params['arm.length']), mass=tuple(params['arm.mass']),
                             com=tuple(params['arm.com']), inertia=tuple(params['arm.inertia']),

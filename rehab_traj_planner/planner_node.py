@@ -365,7 +365,7 @@ class PlannerNode(Node):
                 raise RequestError(f'the arm is moving ({speed:.0f} deg/s): a reach starts at '
                                    'rest')
             try:
-                patient.check_posture(q0, 'start (from joint_states)')
+                q0 = patient.check_posture(q0, 'start (from joint_states)')
             except ValueError as err:
                 raise RequestError(str(err)) from None
             notes['start_from'] = 'joint_states'

@@ -15,7 +15,8 @@ from rehab_traj_planner.solvers.fast import solve_fast
 
 SOLVERS = ('fast', 'gradient')
 MAX_RATE = 10000.0
-ROM_SLACK = 1e-9   # rad; round-off allowed at the range-of-motion boundary
+ROM_SLACK = 1e-5   # rad (0.0006 deg) the solvers may overshoot the range between samples
+ENVELOPE_RATE = 1000.0   # Hz; the safety envelope is checked this densely
 
 
 class PlanningError(RuntimeError):
@@ -149,8 +150,8 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
         raise ValueError(f'solver must be one of {", ".join(SOLVERS)}, got {solver!r}')
     if cost not in COSTS:
         raise ValueError(f'cost must be one of {", ".join(COSTS)}, got {cost!r}')
-    patient.check_posture(start, 'start')
-    patient.check_posture(goal, 'goal')
+    start = patient.check_posture(start, 'start')
+    goal = patient.check_posture(goal, 'goal')
     if np.allclose(start, goal, atol=1e-9):
         raise ValueError('start and goal are the same posture: there is nothing to plan')
     problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
@@ -171,11 +172,14 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
         evaluate, value = solution.evaluate, solution.cost
         iterations, message, history = solution.iterations, solution.message, solution.history
     solve_time = time.perf_counter() - began
+    # The envelope must hold between the samples too, where a controller interpolates.
+    dense = np.linspace(0.0, duration, max(t.size, int(ENVELOPE_RATE * duration) + 1))
+    _check_envelope(patient, *evaluate(dense)[:2])
     q, qd, qdd = evaluate(t)
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
     _check_envelope(patient, q, qd)
-    q = np.clip(q, patient.rom_lower, patient.rom_upper)
+    q = np.clip(q, patient.rom_lower, patient.rom_upper)   # every sample inside, exactly
     tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
     hand = forward_kinematics(patient.arm, q)
     speed = hand_speed(patient.arm, q, qd)

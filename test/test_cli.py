@@ -67,3 +67,8 @@ def test_errors_exit_non_zero_with_a_one_line_reason(argv, message):
     assert proc.returncode != 0 and proc.stdout == ''
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0]
+
+
+def test_a_negative_shoulder_angle_is_a_posture_not_an_option(capsys):
+    plan = run_json(capsys, 'plan', 'S2', '-20,0', '--json')
+    assert plan['q'][-1] == pytest.approx([math.radians(-20.0), 0.0])

@@ -8,7 +8,7 @@ from rehab_traj_planner import plan_reach, PlanningError
 from rehab_traj_planner.dynamics import forward_dynamics, inverse_dynamics
 from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.postures import POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.problem import minimum_jerk_motion, ReachProblem
+from rehab_traj_planner.problem import minimum_jerk_motion, minimum_jerk_profile, ReachProblem
 from rehab_traj_planner.solvers.fast import solve_fast
 from scipy.integrate import simpson, solve_ivp
 
@@ -118,11 +118,18 @@ def test_range_of_motion_constrains_the_optimum():
     assert np.all(bound.q[:, 1] <= limit)
     assert bound.q[:, 1].max() == pytest.approx(limit, abs=math.radians(0.01))
     assert bound.cost > free.cost
-    # Any other feasible path costs more: shrink the unconstrained elbow excursion.
-    problem = problem_of('S1', 'T3', patient)
-    t = np.linspace(0.0, problem.duration, 4001)
+    # A feasible competitor: shrink the free path's deviation from the minimum-jerk
+    # joint interpolation until the elbow just touches the limit. It costs more.
+    t = np.linspace(0.0, free.duration, 4001)
     q, qd, qdd = free.evaluate(t)
-    assert dense_cost(patient, t, q, qd, qdd) < bound.cost
+    s, sd, sdd = minimum_jerk_profile(t, free.duration)
+    step = free.goal - free.start
+    line = (free.start + s[:, None] * step, sd[:, None] * step, sdd[:, None] * step)
+    alpha = min((limit - line[0][i, 1]) / (q[i, 1] - line[0][i, 1])
+                for i in range(t.size) if q[i, 1] > line[0][i, 1] + 1e-9)
+    squashed = [ln + alpha * (x - ln) for ln, x in zip(line, (q, qd, qdd))]
+    assert np.all(squashed[0][:, 1] <= limit + 1e-12)
+    assert dense_cost(patient, t, *squashed) > bound.cost
 
 
 def test_start_or_goal_outside_the_range_is_an_error():
@@ -170,3 +177,80 @@ def test_bad_arguments_raise_value_error(kwargs, message):
     args.update(kwargs)
     with pytest.raises(ValueError, match=message):
         plan_reach(**args)
+
+
+@pytest.mark.parametrize('start, goal', [('S2', (-20.0, 0.0)), ('S2', (-20.0, 60.0)),
+                                         ('S1', (-20.0, 25.0)), ('S3', (120.0, 135.0))])
+@pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS], ids=lambda p: p.name)
+def test_goals_on_the_range_of_motion_boundary(start, goal, patient):
+    plan = plan_reach(POSTURES[start], np.radians(goal), 0.9, patient=patient)
+    assert np.all(plan.q >= patient.rom_lower) and np.all(plan.q <= patient.rom_upper)
+    assert np.array_equal(plan.q[-1], np.radians(goal))
+
+
+@pytest.mark.parametrize('reach, scale', [(('S1', 'T2'), 2.4), (('S2', 'T1'), 2.5),
+                                          (('S2', 'T2'), 4.0), (('S3', 'T1'), 2.3)])
+def test_slow_tightness_reaches_converge_to_the_optimum(reach, scale):
+    problem = problem_of(*reach, FLEXOR_TIGHTNESS)
+    slow = ReachProblem(problem.start, problem.goal, problem.duration * scale, problem.arm,
+                        problem.muscles, problem.rom_lower, problem.rom_upper)
+    default, fine = solve_fast(slow), solve_fast(slow, terms=40)
+    assert default.converged and fine.converged
+    assert default.cost == pytest.approx(fine.cost, rel=1e-4)
+    t = np.linspace(0.0, slow.duration, 4001)
+    q, qd, qdd, _ = minimum_jerk_motion(slow, t)
+    assert default.cost < dense_cost(FLEXOR_TIGHTNESS, t, q, qd, qdd)
+
+
+def test_a_five_second_reach_is_as_accurate_as_a_paper_reach():
+    problem = problem_of('S1', 'T3', NORMAL)
+    slow = ReachProblem(problem.start, problem.goal, 5.0, problem.arm)
+    assert solve_fast(slow).cost == pytest.approx(solve_fast(slow, terms=48).cost, rel=1e-5)
+
+
+@pytest.mark.parametrize('reach', [('S1', 'T3'), ('S2', 'T2'), ('S3', 'T1')])
+def test_torque_change_converges_on_tight_reaches(reach):
+    plan = paper_plan(*reach, patient=FLEXOR_TIGHTNESS, cost='torque_change')
+    assert plan.converged and plan.cost > 0.0
+
+
+@pytest.mark.parametrize('cost, scale', [('torque', 1.0), ('torque', 3.0),
+                                         ('torque_change', 1.0)])
+def test_newton_derivatives_match_finite_differences_across_kinks(cost, scale):
+    from rehab_traj_planner.solvers import fast
+    base = problem_of('S1', 'T2', FLEXOR_TIGHTNESS)
+    problem = ReachProblem(base.start, base.goal, base.duration * scale, base.arm,
+                           base.muscles, base.rom_lower, base.rom_upper, cost)
+    path = fast._Path(problem, fast.default_terms(problem))
+    c = fast._initial_coefficients(path)
+    terms = fast._COST_TERMS[cost]
+    assert path.crossings(c)[0].size > 0
+    _, grad, _, hess = terms(path, c, 2)
+    h = 1e-6
+    steps = [e.reshape(c.shape) * h for e in np.eye(c.size)]
+    fd_grad = np.array([(terms(path, c + e, 0)[0] - terms(path, c - e, 0)[0]) / (2 * h)
+                        for e in steps])
+    assert grad == pytest.approx(fd_grad, abs=1e-6 * np.abs(fd_grad).max())
+    if hess is not None:
+        fd_hess = np.column_stack([(terms(path, c + e, 1)[1] - terms(path, c - e, 1)[1])
+                                   / (2 * h) for e in steps])
+        assert hess == pytest.approx(fd_hess, abs=1e-6 * np.abs(fd_hess).max())
+
+
+def test_a_de_leva_patient_plans_its_own_arm():
+    patient = patient_from_parameters({'arm.height': 1.62, 'arm.body_mass': 58.0,
+                                       'arm.sex': 'female'})
+    plan = paper_plan('S1', 'T1', patient=patient)
+    assert plan.converged and plan.cost < paper_plan('S1', 'T1').cost
+    assert np.linalg.norm(plan.hand[-1]) < 0.66
+
+
+def test_the_envelope_holds_between_samples_too():
+    free = plan_reach(POSTURES['S1'], POSTURES['T3'], 0.9, rate=4.0, solver='gradient')
+    dense = free.evaluate(np.linspace(0.0, 0.9, 901))[0][:, 1]
+    assert dense.max() > free.q[:, 1].max() + math.radians(0.05)
+    limit = 0.5 * (dense.max() + free.q[:, 1].max())
+    patient = patient_from_parameters({'range_of_motion.upper': [math.radians(120.0), limit]})
+    with pytest.raises(PlanningError, match='elbow'):
+        plan_reach(POSTURES['S1'], POSTURES['T3'], 0.9, patient=patient, rate=4.0,
+                   solver='gradient')

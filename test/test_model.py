@@ -15,7 +15,7 @@ from rehab_traj_planner.kinematics import (forward_kinematics, hand_speed, hand_
 from rehab_traj_planner.muscles import (muscle_lengths, PAPER_GEOMETRY, PAPER_WORKSPACE,
                                         PassiveMuscles, static_field_grid,
                                         workspace_mean_lengths)
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, patient_from_parameters
+from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.postures import PAPER_REACHES, POSTURES, reach_distance
 from scipy.integrate import cumulative_trapezoid, solve_ivp
 
@@ -221,7 +221,9 @@ def test_patient_files_are_the_papers_two_arms():
     assert tight.muscles.index == (0, 2, 4)
     l0 = workspace_mean_lengths(PAPER_GEOMETRY, 0.298)
     assert tight.muscles.l0 == pytest.approx(0.9 * l0[[0, 2, 4]])
-    assert math.degrees(tight.rom_upper[1]) == pytest.approx(135.0, abs=1e-4)
+    assert tight.rom_upper[1] == math.radians(135.0)
+    assert np.array_equal(normal.rom_lower, NORMAL.rom_lower) and np.array_equal(
+        normal.rom_upper, NORMAL.rom_upper)
 
 
 @pytest.mark.parametrize('change, message', [
@@ -247,3 +249,17 @@ def test_load_patient_reports_the_file(tmp_path):
         load_patient(bad)
     with pytest.raises(ValueError, match='cannot read'):
         load_patient(tmp_path / 'missing.yaml')
+
+
+def test_round_off_at_a_bound_is_accepted_and_a_real_overshoot_named_precisely():
+    lower = NORMAL.rom_lower[0]
+    assert NORMAL.check_posture([lower - 1e-12, 0.5])[0] == lower
+    with pytest.raises(ValueError, match=r'shoulder -20.01 deg is outside'):
+        NORMAL.check_posture([lower - math.radians(0.01), 0.5])
+
+
+def test_unphysical_damping_and_anthropometry_are_rejected_by_name():
+    with pytest.raises(ValueError, match='arm.damping must be symmetric'):
+        patient_from_parameters({'arm.damping': [0.74, 5.0, -5.0, 0.82]})
+    with pytest.raises(ValueError, match='arm.height.*height 0.5'):
+        patient_from_parameters({'arm.height': 0.5})

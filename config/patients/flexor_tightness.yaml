@@ -22,9 +22,9 @@
       k_sh: 1.0
     # The paper's workspace: shoulder -20..120 deg, elbow 0..135 deg (in rad).
     range_of_motion:
-      lower: [-0.349066, 0.0]
-      upper: [2.094395, 2.356194]
-    max_joint_velocity: [6.283185, 6.283185]   # rad/s (360 deg/s)
+      lower: [-0.3490658503988659, 0.0]
+      upper: [2.0943951023931953, 2.356194490192345]
+    max_joint_velocity: [6.283185307179586, 6.283185307179586]   # rad/s (360 deg/s)
     assistance:
       voluntary_capacity: [4.0, 3.0]   # N m the patient produces voluntarily
       level: 1.0                       # share of the deficit the robot supplies

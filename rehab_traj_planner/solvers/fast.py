@@ -154,12 +154,12 @@ class _Path:
         coef = gc[:, muscle].T                                   # (s, d+1)
         k = np.arange(self.degree + 1)
         for _ in range(3):   # Newton on the polynomial l(T) - l0, kept inside its bracket
-            theta = np.arccos(np.clip(2.0 * root - 1.0, -1.0, 1.0))
+            # Inside (0, pi): the derivative formula below divides by sin(theta).
+            theta = np.arccos(np.clip(2.0 * root - 1.0, -1.0 + 1e-12, 1.0 - 1e-12))
             kt = np.multiply.outer(theta, k)
             value = np.einsum('sd,sd->s', coef, np.cos(kt))
             # dT_k/dT = 2 k sin(k theta) / sin(theta)
-            slope = 2.0 * np.einsum('sd,sd->s', coef, k * np.sin(kt)) / np.maximum(
-                np.sin(theta), 1e-300)
+            slope = 2.0 * np.einsum('sd,sd->s', coef, k * np.sin(kt)) / np.sin(theta)
             root = np.clip(root - value / slope, lo, hi)
         order = np.argsort(root)
         return root[order], muscle[order]
@@ -244,7 +244,7 @@ def _torque_terms(path, c, order):
     curv = inverse_dynamics_curvature(problem.arm, q, qd, qdd, wtau, problem.muscles)
     lift_flat = lift.reshape(-1, lift.shape[-1])
     second = 2.0 * lift_flat.T @ (curv @ lift).reshape(lift_flat.shape)
-    kinks = path.tf * _crossing_hessian(path, c, crossings)
+    kinks = _crossing_hessian(path, c, crossings)
     return cost, grad, gauss_newton, gauss_newton + second + kinks
 
 
@@ -253,9 +253,10 @@ def _torque_change_terms(path, c, order, fd_step=1e-6):
     Return J = int dtau/dt^T dtau/dt dt (Uno, Kawato & Suzuki 1989), and derivatives.
 
     The Jacobian is by central differences; the Gauss-Newton matrix stands in for
-    the Hessian.
+    the Hessian. dtau/dt jumps where a muscle crosses l0 (the stiffness of eq. 12
+    does), so the gradient carries the moving crossings' boundary terms.
     """
-    tt, wt, key, _ = path.nodes(c)
+    tt, wt, key, crossings = path.nodes(c)
     base, phi = path.design(tt, 4, None if key is None else key + '4')
     w = wt * path.tf
 
@@ -275,9 +276,40 @@ def _torque_change_terms(path, c, order, fd_step=1e-6):
     r = values[0]
     jac = np.moveaxis((values[1:n + 1] - values[n + 1:]) / (2.0 * fd_step), 0, -1)
     wj = w[:, None, None] * jac
-    grad = 2.0 * np.einsum('nip,ni->p', wj, r)
+    grad = 2.0 * np.einsum('nip,ni->p', wj, r) + _crossing_jump_gradient(path, c, crossings)
     gauss_newton = 2.0 * np.einsum('nip,niq->pq', wj, jac)
     return float(np.einsum('n,ni,ni->', w, r, r)), grad, gauss_newton, None
+
+
+def _crossing_jump_gradient(path, c, crossings):
+    """
+    Return sum_s (f(t_s-) - f(t_s+)) dt_s/dc for f = |dtau/dt|^2 and the crossings t_s.
+
+    Across l = l0 of muscle m, dtau/dt jumps by k D_m^T (D_m qd), k = dF/dl at
+    l0+ (eq. 12); dt_s/dc = -(D_m phi) / (dl/dt).
+    """
+    cuts, muscle = crossings
+    out = np.zeros(2 * path.terms)
+    if cuts.size == 0:
+        return out
+    problem, mus = path.problem, path.problem.muscles
+    base, phi = path.design(cuts, 4)
+    q, qd, qdd, qddd = (base[m] + phi[m] @ c for m in range(4))
+    _, dq, dqd, mass = inverse_dynamics_partials(problem.arm, q, qd, qdd, mus)
+    rate = (np.einsum('sij,sj->si', dq, qd) + np.einsum('sij,sj->si', dqd, qdd)
+            + np.einsum('sij,sj->si', mass, qddd))
+    lever = mus.jacobian[muscle]                                  # (s, 2)
+    _, kink = passive_force(mus.l0[muscle], mus.l0[muscle], mus.f0[muscle], mus.k_sh)
+    dl_dt = np.einsum('si,si->s', lever, qd)
+    jump = (kink * dl_dt)[:, None] * lever                        # stretched minus slack
+    on = mus.lengths(q)[np.arange(cuts.size), muscle]
+    slack = rate - np.where(on >= mus.l0[muscle], 1.0, 0.0)[:, None] * jump
+    stretched = slack + jump
+    f_slack, f_stretched = np.sum(slack ** 2, axis=1), np.sum(stretched ** 2, axis=1)
+    # Before the crossing the muscle is slack if it is lengthening.
+    before_minus_after = np.sign(dl_dt) * (f_slack - f_stretched)
+    dphi = (phi[0][:, :, None] * lever[:, None, :]).reshape(cuts.size, -1)
+    return -np.einsum('s,sp->p', before_minus_after / dl_dt, dphi)
 
 
 _COST_TERMS = {'torque': _torque_terms, 'torque_change': _torque_change_terms}
@@ -399,7 +431,7 @@ def default_terms(problem):
     return base + TERMS_PER_DOUBLING * doublings
 
 
-def solve_fast(problem, *, terms=None, max_iterations=50, tol=1e-10,
+def solve_fast(problem, *, terms=None, max_iterations=None, tol=1e-10,
                check_times=None):
     """
     Solve the minimum-torque (or torque-change) reach to convergence in milliseconds.
@@ -414,6 +446,9 @@ def solve_fast(problem, *, terms=None, max_iterations=50, tol=1e-10,
     if terms is None:
         terms = default_terms(problem)
     path = _Path(problem, terms)
+    if max_iterations is None:
+        # Newton (torque) converges quadratically, Gauss-Newton (torque change) linearly.
+        max_iterations = 50 if problem.cost == 'torque' else 200
     terms_of = _COST_TERMS[problem.cost]
     c = _initial_coefficients(path)
     c, cost, iterations, ok, history, message = _newton(path, terms_of, c, max_iterations, tol)
