@@ -65,7 +65,7 @@ def _basis(terms):
 
 
 def _chebvander(x, degree):
-    """Chebyshev-Vandermonde matrix, T_k(x) = cos(k arccos x), and its x-derivative."""
+    """Return the Chebyshev-Vandermonde matrix, T_k(x) = cos(k arccos x), k = 0..degree."""
     theta = np.arccos(np.clip(x, -1.0, 1.0))
     k = np.arange(degree + 1)
     return np.cos(np.multiply.outer(theta, k))
@@ -111,7 +111,7 @@ class _Path:
             self._fixed[key] = out
         return out
 
-    def lifted(self, tt, phi, key=None):
+    def lifted(self, phi, key=None):
         """_lift of the first three derivative orders, cached for fixed nodes."""
         if key is None:
             return _lift(phi[:3])
@@ -233,7 +233,7 @@ def _torque_terms(path, c, order):
     cost = float(np.vdot(wtau, tau))
     if order == 0:
         return cost, None, None, None
-    lift = path.lifted(tt, phi, key)                              # (n, 6, 2K)
+    lift = path.lifted(phi, key)                                  # (n, 6, 2K)
     jac = np.concatenate((dq, dqd, mass), axis=2) @ lift          # d tau / d c, (n, 2, 2K)
     grad = 2.0 * np.einsum('nip,ni->p', jac, wtau)
     flat = jac.reshape(-1, jac.shape[-1])
