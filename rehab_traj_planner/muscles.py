@@ -75,6 +75,12 @@ def workspace_mean_lengths(geometry, upper_arm_length, workspace=PAPER_WORKSPACE
     return muscle_lengths(geometry, upper_arm_length, q).mean(axis=0)
 
 
+def force_scales(l0, f0, k_sh):
+    """Return eq. (12)'s gain F0 / (e^Ksh - 1), N, and rate Ksh / (0.5 l0), 1/m."""
+    gain = np.asarray(f0, dtype=float) / math.expm1(k_sh)
+    return gain, k_sh / (0.5 * np.asarray(l0, dtype=float))
+
+
 def passive_force(length, l0, f0, k_sh, derivatives=1):
     """
     Return the passive force of eq. (12), N, and its slope dF/dl, N/m (right-hand at l0).
@@ -82,9 +88,7 @@ def passive_force(length, l0, f0, k_sh, derivatives=1):
     With derivatives=2 the curvature d2F/dl2, N/m^2, is returned too.
     """
     length = np.asarray(length, dtype=float)
-    l0, f0 = np.asarray(l0, dtype=float), np.asarray(f0, dtype=float)
-    gain = f0 / math.expm1(k_sh)
-    rate = k_sh / (0.5 * l0)
+    gain, rate = force_scales(l0, f0, k_sh)
     stretched = length >= l0
     growth = np.where(stretched, np.exp(np.where(stretched, rate * (length - l0), 0.0)), 0.0)
     force = np.where(stretched, gain * (growth - 1.0), 0.0)
@@ -97,8 +101,7 @@ def passive_force(length, l0, f0, k_sh, derivatives=1):
 def elastic_energy(length, l0, f0, k_sh):
     """Return the strain energy of eq. (12), the integral of F from l0 to l, J."""
     length = np.asarray(length, dtype=float)
-    gain = np.asarray(f0, dtype=float) / math.expm1(k_sh)
-    rate = k_sh / (0.5 * np.asarray(l0, dtype=float))
+    gain, rate = force_scales(l0, f0, k_sh)
     stretch = np.maximum(length - l0, 0.0)
     return gain * (np.expm1(rate * stretch) / rate - stretch)
 

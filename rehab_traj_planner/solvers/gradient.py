@@ -32,6 +32,7 @@ import numpy as np
 from rehab_traj_planner.dynamics import state_jacobians
 from rehab_traj_planner.interpolation import QuinticHermite
 from rehab_traj_planner.kinematics import UnreachableError
+from rehab_traj_planner.muscles import force_scales
 from rehab_traj_planner.problem import JointSolution, minimum_jerk_motion, minimum_jerk_profile
 from scipy.linalg import solveh_banded
 
@@ -63,8 +64,7 @@ def _muscle_rows(muscles):
     """
     if muscles is None or not muscles.active:
         return ()
-    gain = np.asarray(muscles.f0, dtype=float) / math.expm1(muscles.k_sh)
-    rate = muscles.k_sh / (0.5 * np.asarray(muscles.l0, dtype=float))
+    gain, rate = force_scales(muscles.l0, muscles.f0, muscles.k_sh)
     coef = muscles.crossing_coefficients()
     return tuple(zip(coef[:, 0].tolist(), coef[:, 1].tolist(), coef[:, 2].tolist(),
                      gain.tolist(), rate.tolist()))
