@@ -90,6 +90,12 @@ def test_the_mock_robot_reaches_the_goal_within_tolerance(session, patient):
     assert np.max(np.abs(result['effort'])) == pytest.approx(
         float(result['plan']['max_assist_torque']), abs=1e-6)
     # joint_states carry position, velocity and effort, stamped by the simulated clock.
+    # All are delivered (a deep reliable queue), so the newest may still be in flight.
+
+    def settled():
+        return np.allclose(loop.client.joint_states[-1][1].position, POSTURES['T3'],
+                           atol=np.radians(0.1))
+    assert wait_until(settled, 10.0)
     states = [m for _, m in loop.client.joint_states]
     assert len(states) > 50
     last = states[-1]
