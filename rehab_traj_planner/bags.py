@@ -190,24 +190,21 @@ class BagRecorder:
 
     def close(self):
         """Finish the bag: write its index and metadata.yaml. Calling it again does nothing."""
+        self._finish(self._writer.close)
+
+    def abort(self):
+        """Stop without finishing the bag (after an error)."""
+        self._finish(self._writer.abort)
+
+    def _finish(self, how):
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             try:
-                self._on_io(self._writer.close)
+                self._on_io(how)
             finally:
                 self._io.shutdown()
-
-    def abort(self):
-        """Stop without finishing the bag (after an error)."""
-        with self._lock:
-            if not self._closed:
-                self._closed = True
-                try:
-                    self._on_io(self._writer.abort)
-                finally:
-                    self._io.shutdown()
 
     def __enter__(self):
         """Return the open recorder."""

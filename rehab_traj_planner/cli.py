@@ -66,16 +66,8 @@ def _field_command(args):
     patient = _patient(args.patient)
     workspace = ((patient.rom_lower[0], patient.rom_upper[0]),
                  (patient.rom_lower[1], patient.rom_upper[1]))
-    if patient.muscles is None:
-        n = (args.th1_points, args.th2_points)
-        th1 = np.linspace(*workspace[0], n[0])
-        th2 = np.linspace(*workspace[1], n[1])
-        grid = np.stack(np.meshgrid(th1, th2, indexing='ij'), axis=-1)
-        from rehab_traj_planner.kinematics import forward_kinematics
-        hand, field = forward_kinematics(patient.arm, grid), np.zeros(n)
-    else:
-        th1, th2, hand, field = static_field_grid(patient.muscles, patient.arm, workspace,
-                                                  (args.th1_points, args.th2_points))
+    th1, th2, hand, field = static_field_grid(patient.muscles, patient.arm, workspace,
+                                              (args.th1_points, args.th2_points))
     if args.json:
         json.dump({'patient': patient.name, 'th1': th1.tolist(), 'th2': th2.tolist(),
                    'hand': hand.tolist(), 'static_field': field.tolist(), 'unit': 'N m'},

@@ -188,9 +188,10 @@ def static_field_grid(muscles, arm, workspace=PAPER_WORKSPACE, n=(57, 55)):
     Evaluate the static field on a uniform joint-space grid of the workspace.
 
     Returns th1 (n1,), th2 (n2,), the hand positions (n1, n2, 2) and
-    |tau_static| (n1, n2).
+    |tau_static| (n1, n2); ``muscles`` None (no muscle modelled) gives a zero field.
     """
     (lo1, hi1), (lo2, hi2) = workspace
     th1, th2 = np.linspace(lo1, hi1, n[0]), np.linspace(lo2, hi2, n[1])
     q = np.stack(np.meshgrid(th1, th2, indexing='ij'), axis=-1)
-    return th1, th2, forward_kinematics(arm, q), muscles.static_field(q)
+    field = np.zeros(q.shape[:-1]) if muscles is None else muscles.static_field(q)
+    return th1, th2, forward_kinematics(arm, q), field

@@ -38,16 +38,14 @@ def patient_file(name):
     """
     here = os.path.dirname(os.path.abspath(__file__))
     candidates = [os.path.join(here, os.pardir, 'config', 'patients', f'{name}.yaml')]
+    if not os.path.isfile(candidates[0]):
+        try:
+            from ament_index_python.packages import get_package_share_directory
+            share = get_package_share_directory('rehab_traj_planner')
+            candidates.append(os.path.join(share, 'config', 'patients', f'{name}.yaml'))
+        except (ImportError, LookupError, OSError, ValueError):
+            pass
     for path in candidates:
-        if os.path.isfile(path):
-            return os.path.normpath(path)
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        share = get_package_share_directory('rehab_traj_planner')
-        candidates.append(os.path.join(share, 'config', 'patients', f'{name}.yaml'))
-    except (ImportError, LookupError, OSError, ValueError):
-        pass
-    for path in candidates[1:]:
         if os.path.isfile(path):
             return os.path.normpath(path)
     raise FileNotFoundError(f'patient file {name}.yaml not found in {candidates}')
@@ -210,11 +208,7 @@ def _figures(out_dir, results, patients):
         ax.set_ylim(-0.3, 0.75)
         ax.set_aspect('equal')
         ax.legend(fontsize=7, loc='upper right')
-    fig.tight_layout()
-    path = os.path.join(out_dir, 'demo_hand_paths.png')
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    paths.append(_save_figure(plt, fig, out_dir, 'demo_hand_paths.png'))
 
     fig, axes = plt.subplots(1, len(names), figsize=(6.2 * len(names), 4.2), squeeze=False,
                              sharey=True)
@@ -227,11 +221,7 @@ def _figures(out_dir, results, patients):
         ax.set_ylabel('hand speed (m/s)')
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = os.path.join(out_dir, 'demo_speed_profiles.png')
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    paths.append(_save_figure(plt, fig, out_dir, 'demo_speed_profiles.png'))
 
     fig, axes = plt.subplots(2, len(names), figsize=(6.2 * len(names), 6.0), squeeze=False,
                              sharex=True)
@@ -246,12 +236,17 @@ def _figures(out_dir, results, patients):
             ax.grid(alpha=0.3)
         axes[1][col].set_xlabel('time (% of duration)')
     axes[0][0].legend(fontsize=7, ncol=3)
+    paths.append(_save_figure(plt, fig, out_dir, 'demo_assistance.png'))
+    return paths
+
+
+def _save_figure(plt, fig, out_dir, file_name):
+    """Lay out, write and close a demo figure; return its path."""
     fig.tight_layout()
-    path = os.path.join(out_dir, 'demo_assistance.png')
+    path = os.path.join(out_dir, file_name)
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    paths.append(path)
-    return paths
+    return path
 
 
 class DemoRecorder:
