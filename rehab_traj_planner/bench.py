@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from rehab_traj_planner.dynamics import forward_dynamics
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.dynamics import forward_dynamics
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.planning import plan_reach
-from rehab_traj_planner.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.problem import ReachProblem
 from rehab_traj_planner.solvers.fast import solve_fast
 from scipy.integrate import solve_ivp

@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 
-from rehab_traj_planner.kinematics import forward_kinematics
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.kinematics import forward_kinematics
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES
 from rehab_traj_planner.planner_node import PlannerNode
-from rehab_traj_planner.postures import PAPER_REACHES, POSTURES
 from rehab_traj_planner.ros_conversions import diagnostic_values
 from rehab_traj_planner.ros_harness import (as_overrides, PlannerClient, RosSession,
                                             session_domain_id, wait_until)

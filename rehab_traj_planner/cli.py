@@ -12,10 +12,10 @@ import sys
 
 import numpy as np
 
-from rehab_traj_planner.muscles import static_field_grid
-from rehab_traj_planner.patient import load_patient, NORMAL
+from rehab_traj_planner.model.muscles import static_field_grid
+from rehab_traj_planner.model.patient import load_patient, NORMAL
+from rehab_traj_planner.model.postures import default_duration, parse_posture
 from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
-from rehab_traj_planner.postures import default_duration, parse_posture
 from rehab_traj_planner.problem import COSTS
 
 

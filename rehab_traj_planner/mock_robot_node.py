@@ -41,7 +41,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.time import Time
-from rehab_traj_planner.patient import patient_from_parameters, read_parameter_file
+from rehab_traj_planner.model.patient import patient_from_parameters, read_parameter_file
 from rehab_traj_planner.ros_conversions import (
     diagnostic_array, float_array, joint_trajectory_to_arrays, parameter_descriptor,
     parameter_values, patient_parameter_descriptors, patient_parameter_values,

@@ -53,10 +53,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
 from rehab_traj_planner.assistance import (AdaptationMemory, assistance_shortfall,
                                            robot_feedforward)
-from rehab_traj_planner.goals import resolve_goal, resolve_start
-from rehab_traj_planner.patient import PARAMETER_SPECS, patient_from_parameters
+from rehab_traj_planner.model.goals import resolve_goal, resolve_start
+from rehab_traj_planner.model.patient import PARAMETER_SPECS, patient_from_parameters
+from rehab_traj_planner.model.postures import default_duration
 from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
-from rehab_traj_planner.postures import default_duration
 from rehab_traj_planner.problem import COSTS
 from rehab_traj_planner.ros_conversions import (
     declare_patient_parameters, diagnostic_array, hand_path_to_path, joint_state_arrays,

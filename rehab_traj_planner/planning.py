@@ -6,10 +6,10 @@ import time
 
 import numpy as np
 
-from rehab_traj_planner.dynamics import inverse_dynamics
-from rehab_traj_planner.kinematics import forward_kinematics, hand_speed, UnreachableError
 from rehab_traj_planner.metrics import trajectory_metrics
-from rehab_traj_planner.patient import NORMAL, Patient
+from rehab_traj_planner.model.dynamics import inverse_dynamics
+from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed, UnreachableError
+from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.problem import COSTS, minimum_jerk_motion, ReachProblem
 from rehab_traj_planner.solvers.fast import solve_fast
 

@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 
-from rehab_traj_planner.dynamics import inverse_dynamics
-from rehab_traj_planner.kinematics import forward_kinematics, joint_motion_from_hand
+from rehab_traj_planner.model.dynamics import inverse_dynamics
+from rehab_traj_planner.model.kinematics import forward_kinematics, joint_motion_from_hand
 
 COSTS = ('torque', 'torque_change', 'jerk')
 

@@ -32,15 +32,15 @@ import time
 from matplotlib import colormaps
 from matplotlib.figure import Figure
 import numpy as np
-from rehab_traj_planner.dynamics import inverse_dynamics
-from rehab_traj_planner.kinematics import elbow_position, forward_kinematics, hand_speed
 from rehab_traj_planner.metrics import pearson_r, regression_slope, similarity_index
-from rehab_traj_planner.muscles import (muscle_lengths, MUSCLE_NAMES, PAPER_GEOMETRY,
-                                        PAPER_WORKSPACE, passive_force, static_field_grid,
-                                        workspace_mean_lengths)
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.dynamics import inverse_dynamics
+from rehab_traj_planner.model.kinematics import elbow_position, forward_kinematics, hand_speed
+from rehab_traj_planner.model.muscles import (muscle_lengths, MUSCLE_NAMES, PAPER_GEOMETRY,
+                                              PAPER_WORKSPACE, passive_force, static_field_grid,
+                                              workspace_mean_lengths)
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.postures import PARTS, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.planning import plan_reach, PlanningError, sample_times
-from rehab_traj_planner.postures import PARTS, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.problem import minimum_jerk_motion, ReachProblem
 from rehab_traj_planner.solvers import gradient as gradient_solver
 from rehab_traj_planner.solvers.gradient import solve_gradient

@@ -100,7 +100,7 @@ class DemoRun:
 
     def load_patient(self, path):
         """Switch the planner and the mock robot to a patient file, as a therapist would."""
-        from rehab_traj_planner.patient import read_parameter_file
+        from rehab_traj_planner.model.patient import read_parameter_file
         values = read_parameter_file(path)
         for node in ('rehab_traj_planner', 'mock_robot'):
             _set_remote(self.client, f'{self.namespace}/{node}', values)
@@ -108,7 +108,7 @@ class DemoRun:
 
     def reach(self, start, goal, patient):
         """Plan start -> goal (joint postures) through ~/plan and execute it; returns a row."""
-        from rehab_traj_planner.kinematics import forward_kinematics, hand_speed
+        from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed
         from rehab_traj_planner.ros_conversions import (diagnostic_values,
                                                         joint_trajectory_to_arrays,
                                                         path_to_arrays,
@@ -166,9 +166,9 @@ def _figures(out_dir, results, patients):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from rehab_traj_planner.kinematics import forward_kinematics
-    from rehab_traj_planner.muscles import PAPER_WORKSPACE, static_field_grid
-    from rehab_traj_planner.postures import POSTURES
+    from rehab_traj_planner.model.kinematics import forward_kinematics
+    from rehab_traj_planner.model.muscles import PAPER_WORKSPACE, static_field_grid
+    from rehab_traj_planner.model.postures import POSTURES
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []
@@ -360,8 +360,8 @@ def demo(argv):
     With --bag, records every plan (trajectory and hand path) and the mock
     robot's joint states, of all trials, as a ROS 2 bag.
     """
-    from rehab_traj_planner.patient import patient_from_parameters
-    from rehab_traj_planner.postures import PAPER_REACHES, POSTURES
+    from rehab_traj_planner.model.patient import patient_from_parameters
+    from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES
     from rehab_traj_planner.ros_harness import RosSession, session_domain_id
 
     parser = argparse.ArgumentParser(prog='python -m rehab_traj_planner demo',
@@ -438,7 +438,7 @@ def demo(argv):
 
 def _adaptation_example(run, patient, trials):
     """Repeat S1-T3 with a simulated patient weaker than the profile and show the adaptation."""
-    from rehab_traj_planner.postures import POSTURES
+    from rehab_traj_planner.model.postures import POSTURES
     _set_remote(run.client, f'{run.namespace}/mock_robot',
                 {'simulated_patient.capacity_scale': 0.3})
     run.client.call(run.client.reset_adaptation_client, _trigger())

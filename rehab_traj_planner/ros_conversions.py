@@ -26,7 +26,7 @@ from nav_msgs.msg import Path
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.parameter import Parameter
-from rehab_traj_planner.patient import PARAMETERS
+from rehab_traj_planner.model.patient import PARAMETERS
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 NS_PER_S = 1_000_000_000

@@ -9,8 +9,8 @@ from rehab_traj_planner import plan_reach
 from rehab_traj_planner.assistance import (adapt, AdaptationMemory, assistance_shortfall,
                                            patient_torque, robot_feedforward, torque_deficit,
                                            unmet_torque)
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
-from rehab_traj_planner.postures import POSTURES, TABLE5_DURATIONS
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
+from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 
 
 def _patient(**assistance):

@@ -17,8 +17,8 @@ from rclpy.serialization import deserialize_message  # noqa: E402
 from rehab_traj_planner import bags, plan_reach  # noqa: E402
 from rehab_traj_planner.assistance import robot_feedforward  # noqa: E402
 from rehab_traj_planner.cli import main  # noqa: E402
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS  # noqa: E402
-from rehab_traj_planner.postures import POSTURES  # noqa: E402
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS  # noqa: E402
+from rehab_traj_planner.model.postures import POSTURES  # noqa: E402
 from rosbags.interfaces import QosDurability  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402

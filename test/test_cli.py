@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 from rehab_traj_planner.cli import main
-from rehab_traj_planner.postures import DURATION_INTERCEPT, DURATION_SLOPE, reach_distance
+from rehab_traj_planner.model.postures import DURATION_INTERCEPT, DURATION_SLOPE, reach_distance
 
 ROOT = Path(__file__).resolve().parents[1]
 TIGHT = str(ROOT / 'config' / 'patients' / 'flexor_tightness.yaml')

@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
-from rehab_traj_planner.dynamics import (forward_dynamics, inverse_dynamics, mass_matrix,
-                                         state_jacobians)
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL
-from rehab_traj_planner.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
+from rehab_traj_planner.model.dynamics import (forward_dynamics, inverse_dynamics, mass_matrix,
+                                               state_jacobians)
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.problem import minimum_jerk_motion, ReachProblem
 from rehab_traj_planner.solvers import gradient
 from rehab_traj_planner.solvers.gradient import solve_gradient

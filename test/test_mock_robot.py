@@ -10,11 +10,11 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from rehab_traj_planner.kinematics import forward_kinematics
 from rehab_traj_planner.mock_robot_node import MockRobotNode
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, read_parameter_file
+from rehab_traj_planner.model.kinematics import forward_kinematics
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, read_parameter_file
+from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.planner_node import PlannerNode
-from rehab_traj_planner.postures import POSTURES
 from rehab_traj_planner.ros_cli import patient_file
 from rehab_traj_planner.ros_conversions import (diagnostic_values, joint_trajectory_to_arrays,
                                                 stamp_nanoseconds, tracking_error_from_msg)

@@ -6,17 +6,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rehab_traj_planner import load_patient
-from rehab_traj_planner.arm import arm_from_anthropometry, TABLE1
-from rehab_traj_planner.dynamics import (forward_dynamics, inverse_dynamics,
-                                         inverse_dynamics_curvature, inverse_dynamics_partials,
-                                         kinetic_energy, mass_matrix, state_jacobians)
-from rehab_traj_planner.kinematics import (forward_kinematics, hand_speed, hand_velocity,
-                                           inverse_kinematics, jacobian, UnreachableError)
-from rehab_traj_planner.muscles import (muscle_lengths, PAPER_GEOMETRY, PAPER_WORKSPACE,
-                                        PassiveMuscles, static_field_grid,
-                                        workspace_mean_lengths)
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
-from rehab_traj_planner.postures import PAPER_REACHES, POSTURES, reach_distance
+from rehab_traj_planner.model.arm import arm_from_anthropometry, TABLE1
+from rehab_traj_planner.model.dynamics import (forward_dynamics, inverse_dynamics,
+                                               inverse_dynamics_curvature,
+                                               inverse_dynamics_partials, kinetic_energy,
+                                               mass_matrix, state_jacobians)
+from rehab_traj_planner.model.kinematics import (forward_kinematics, hand_speed, hand_velocity,
+                                                 inverse_kinematics, jacobian, UnreachableError)
+from rehab_traj_planner.model.muscles import (muscle_lengths, PAPER_GEOMETRY, PAPER_WORKSPACE,
+                                              PassiveMuscles, static_field_grid,
+                                              workspace_mean_lengths)
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
+from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, reach_distance
 from scipy.integrate import cumulative_trapezoid, solve_ivp
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'patients'

@@ -15,14 +15,14 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rehab_traj_planner import plan_reach
 from rehab_traj_planner.assistance import robot_feedforward
-from rehab_traj_planner.goals import hand_to_posture
-from rehab_traj_planner.kinematics import forward_kinematics
-from rehab_traj_planner.patient import (FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters,
-                                        read_parameter_file)
+from rehab_traj_planner.model.goals import hand_to_posture
+from rehab_traj_planner.model.kinematics import forward_kinematics
+from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters,
+                                              read_parameter_file)
+from rehab_traj_planner.model.postures import (default_duration, PAPER_REACHES, POSTURES,
+                                               TABLE5_DURATIONS)
 from rehab_traj_planner.planner_node import PlannerNode
 from rehab_traj_planner.planning import sample_times
-from rehab_traj_planner.postures import (default_duration, PAPER_REACHES, POSTURES,
-                                         TABLE5_DURATIONS)
 from rehab_traj_planner.ros_cli import patient_file
 from rehab_traj_planner.ros_conversions import (check_planned_trajectory, diagnostic_values,
                                                 joint_trajectory_to_arrays, path_to_arrays,

@@ -3,7 +3,7 @@
 from pathlib import Path
 
 import pytest
-from rehab_traj_planner.patient import PARAMETERS
+from rehab_traj_planner.model.patient import PARAMETERS
 
 README = (Path(__file__).resolve().parents[1] / 'README.md').read_text(encoding='utf-8')
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from rehab_traj_planner import reproduce as rp
 from rehab_traj_planner.cli import main
-from rehab_traj_planner.muscles import PAPER_GEOMETRY, workspace_mean_lengths
-from rehab_traj_planner.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.muscles import PAPER_GEOMETRY, workspace_mean_lengths
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from scipy.signal import find_peaks
 
 PNG = b'\x89PNG\r\n\x1a\n'

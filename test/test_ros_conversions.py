@@ -9,9 +9,9 @@ import pytest
 from rclpy.parameter import Parameter
 from rehab_traj_planner import plan_reach
 from rehab_traj_planner.assistance import robot_feedforward
-from rehab_traj_planner.patient import (FLEXOR_TIGHTNESS, NORMAL, PARAMETERS,
-                                        patient_from_parameters)
-from rehab_traj_planner.postures import POSTURES, TABLE5_DURATIONS
+from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, PARAMETERS,
+                                              patient_from_parameters)
+from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.ros_conversions import (
     check_planned_trajectory, diagnostic_array, diagnostic_values, duration_msg,
     hand_path_to_path, joint_state_arrays, joint_trajectory_to_arrays, MessageCache,

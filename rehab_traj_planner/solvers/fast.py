@@ -19,9 +19,9 @@ import time
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
 from numpy.polynomial import legendre
-from rehab_traj_planner.dynamics import inverse_dynamics_curvature, inverse_dynamics_partials
-from rehab_traj_planner.kinematics import UnreachableError
-from rehab_traj_planner.muscles import passive_force
+from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, inverse_dynamics_partials
+from rehab_traj_planner.model.kinematics import UnreachableError
+from rehab_traj_planner.model.muscles import passive_force
 from rehab_traj_planner.problem import JointSolution, minimum_jerk_motion
 from scipy.optimize import minimize
 

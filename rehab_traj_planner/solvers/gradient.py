@@ -29,10 +29,10 @@ import math
 import time
 
 import numpy as np
-from rehab_traj_planner.dynamics import state_jacobians
 from rehab_traj_planner.interpolation import QuinticHermite
-from rehab_traj_planner.kinematics import UnreachableError
-from rehab_traj_planner.muscles import force_scales
+from rehab_traj_planner.model.dynamics import state_jacobians
+from rehab_traj_planner.model.kinematics import UnreachableError
+from rehab_traj_planner.model.muscles import force_scales
 from rehab_traj_planner.problem import JointSolution, minimum_jerk_motion, minimum_jerk_profile
 from scipy.linalg import solveh_banded
 

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from rehab_traj_planner.arm import arm_from_anthropometry, ArmParameters, TABLE1
-from rehab_traj_planner.muscles import N_MUSCLES, PAPER_F0, PassiveMuscles
+from rehab_traj_planner.model.arm import arm_from_anthropometry, ArmParameters, TABLE1
+from rehab_traj_planner.model.muscles import N_MUSCLES, PAPER_F0, PassiveMuscles
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ fails with the original reason. A tolerance of 0 means the exact goal.
 import math
 
 import numpy as np
-from rehab_traj_planner.kinematics import forward_kinematics, inverse_kinematics, jacobian, \
+from rehab_traj_planner.model.kinematics import forward_kinematics, inverse_kinematics, jacobian, \
     UnreachableError
 from scipy.optimize import least_squares
 

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from rehab_traj_planner.kinematics import forward_kinematics
+from rehab_traj_planner.model.kinematics import forward_kinematics
 
 MUSCLE_NAMES = ('pectoralis major', 'posterior deltoid', 'brachialis',
                 'triceps lateral head', 'biceps', 'triceps long head')

@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from rehab_traj_planner.arm import TABLE1
-from rehab_traj_planner.kinematics import forward_kinematics
+from rehab_traj_planner.model.arm import TABLE1
+from rehab_traj_planner.model.kinematics import forward_kinematics
 
 # Table 4, (th1, th2) in rad.
 POSTURES = {name: (math.radians(a), math.radians(b)) for name, (a, b) in {
