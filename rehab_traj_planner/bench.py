@@ -18,8 +18,8 @@ from rehab_traj_planner.model.dynamics import forward_dynamics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.planning import plan_reach
-from rehab_traj_planner.problem import ReachProblem
 from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.problem import ReachProblem
 from scipy.integrate import solve_ivp
 
 TARGET_MEDIAN_MS = {'normal': 1.5, 'flexor_tightness': 5.0}

@@ -16,7 +16,7 @@ from rehab_traj_planner.model.muscles import static_field_grid
 from rehab_traj_planner.model.patient import load_patient, NORMAL
 from rehab_traj_planner.model.postures import default_duration, parse_posture
 from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
-from rehab_traj_planner.problem import COSTS
+from rehab_traj_planner.solvers.problem import COSTS
 
 
 NEGATIVE_POSTURE = re.compile(r'^-\d[\d.]*,')

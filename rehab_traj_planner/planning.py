@@ -10,8 +10,8 @@ from rehab_traj_planner.metrics import trajectory_metrics
 from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed, UnreachableError
 from rehab_traj_planner.model.patient import NORMAL, Patient
-from rehab_traj_planner.problem import COSTS, minimum_jerk_motion, ReachProblem
 from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.problem import COSTS, minimum_jerk_motion, ReachProblem
 
 SOLVERS = ('fast', 'gradient')
 MAX_RATE = 10000.0

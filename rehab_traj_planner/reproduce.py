@@ -41,9 +41,9 @@ from rehab_traj_planner.model.muscles import (muscle_lengths, MUSCLE_NAMES, PAPE
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import PARTS, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.planning import plan_reach, PlanningError, sample_times
-from rehab_traj_planner.problem import minimum_jerk_motion, ReachProblem
 from rehab_traj_planner.solvers import gradient as gradient_solver
 from rehab_traj_planner.solvers.gradient import solve_gradient
+from rehab_traj_planner.solvers.problem import minimum_jerk_motion, ReachProblem
 from scipy.integrate import simpson
 from scipy.signal import find_peaks
 

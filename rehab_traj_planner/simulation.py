@@ -31,9 +31,9 @@ import math
 import numpy as np
 
 from rehab_traj_planner.assistance import patient_torque, robot_feedforward
-from rehab_traj_planner.interpolation import QuinticHermite
 from rehab_traj_planner.model.dynamics import forward_dynamics, inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics
+from rehab_traj_planner.solvers.interpolation import QuinticHermite
 
 HOLD_BLOCK = 0.01    # s, integration block while holding a set point
 

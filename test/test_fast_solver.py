@@ -8,8 +8,9 @@ from rehab_traj_planner import plan_reach, PlanningError
 from rehab_traj_planner.model.dynamics import forward_dynamics, inverse_dynamics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.problem import minimum_jerk_motion, minimum_jerk_profile, ReachProblem
 from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.problem import (minimum_jerk_motion, minimum_jerk_profile,
+                                                ReachProblem)
 from scipy.integrate import simpson, solve_ivp
 
 

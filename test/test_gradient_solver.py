@@ -8,9 +8,9 @@ from rehab_traj_planner.model.dynamics import (forward_dynamics, inverse_dynamic
                                                state_jacobians)
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.problem import minimum_jerk_motion, ReachProblem
 from rehab_traj_planner.solvers import gradient
 from rehab_traj_planner.solvers.gradient import solve_gradient
+from rehab_traj_planner.solvers.problem import minimum_jerk_motion, ReachProblem
 from scipy.integrate import solve_bvp, solve_ivp
 
 PATIENTS = {'normal': NORMAL, 'tightness': FLEXOR_TIGHTNESS}

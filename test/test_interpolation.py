@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from rehab_traj_planner.interpolation import QuinticHermite
+from rehab_traj_planner.solvers.interpolation import QuinticHermite
 
 # A quintic per column, as coefficients of t^0..t^5.
 QUINTIC = np.array([[0.3, -1.0], [1.2, 0.5], [-2.0, 0.7], [0.9, -0.4], [0.5, 1.1],

@@ -22,7 +22,7 @@ from numpy.polynomial import legendre
 from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, inverse_dynamics_partials
 from rehab_traj_planner.model.kinematics import UnreachableError
 from rehab_traj_planner.model.muscles import passive_force
-from rehab_traj_planner.problem import JointSolution, minimum_jerk_motion
+from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion
 from scipy.optimize import minimize
 
 

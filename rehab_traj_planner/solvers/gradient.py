@@ -29,11 +29,12 @@ import math
 import time
 
 import numpy as np
-from rehab_traj_planner.interpolation import QuinticHermite
 from rehab_traj_planner.model.dynamics import state_jacobians
 from rehab_traj_planner.model.kinematics import UnreachableError
 from rehab_traj_planner.model.muscles import force_scales
-from rehab_traj_planner.problem import JointSolution, minimum_jerk_motion, minimum_jerk_profile
+from rehab_traj_planner.solvers.interpolation import QuinticHermite
+from rehab_traj_planner.solvers.problem import (JointSolution, minimum_jerk_motion,
+                                                minimum_jerk_profile)
 from scipy.linalg import solveh_banded
 
 DEFAULT_STEPS = 300          # grid intervals: J within ~5e-8 of its h -> 0 limit
