@@ -27,7 +27,7 @@ import struct
 import threading
 import time
 
-from rehab_traj_planner.assistance import robot_feedforward
+from rehab_traj_planner.assist.assistance import robot_feedforward
 from rehab_traj_planner.ros_conversions import hand_path_to_path, plan_to_joint_trajectory
 
 PLAN_TRAJECTORY_TOPIC = '/rehab_traj_planner/joint_trajectory'

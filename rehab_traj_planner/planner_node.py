@@ -51,8 +51,8 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
-from rehab_traj_planner.assistance import (AdaptationMemory, assistance_shortfall,
-                                           robot_feedforward)
+from rehab_traj_planner.assist.assistance import (AdaptationMemory, assistance_shortfall,
+                                                  robot_feedforward)
 from rehab_traj_planner.model.goals import resolve_goal, resolve_start
 from rehab_traj_planner.model.patient import PARAMETER_SPECS, patient_from_parameters
 from rehab_traj_planner.model.postures import default_duration

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from rehab_traj_planner import plan_reach
-from rehab_traj_planner.assistance import (adapt, AdaptationMemory, assistance_shortfall,
-                                           patient_torque, robot_feedforward, torque_deficit,
-                                           unmet_torque)
+from rehab_traj_planner.assist.assistance import (adapt, AdaptationMemory, assistance_shortfall,
+                                                  patient_torque, robot_feedforward,
+                                                  torque_deficit, unmet_torque)
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 

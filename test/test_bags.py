@@ -15,7 +15,7 @@ from builtin_interfaces.msg import Time  # noqa: E402, I100
 from nav_msgs.msg import Path  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from rehab_traj_planner import bags, plan_reach  # noqa: E402
-from rehab_traj_planner.assistance import robot_feedforward  # noqa: E402
+from rehab_traj_planner.assist.assistance import robot_feedforward  # noqa: E402
 from rehab_traj_planner.cli import main  # noqa: E402
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS  # noqa: E402
 from rehab_traj_planner.model.postures import POSTURES  # noqa: E402

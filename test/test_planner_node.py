@@ -14,7 +14,7 @@ import pytest
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rehab_traj_planner import plan_reach
-from rehab_traj_planner.assistance import robot_feedforward
+from rehab_traj_planner.assist.assistance import robot_feedforward
 from rehab_traj_planner.model.goals import hand_to_posture
 from rehab_traj_planner.model.kinematics import forward_kinematics
 from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters,

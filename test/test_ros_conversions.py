@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from rehab_traj_planner import plan_reach
-from rehab_traj_planner.assistance import robot_feedforward
+from rehab_traj_planner.assist.assistance import robot_feedforward
+from rehab_traj_planner.assist.simulation import Reference, simulate_trial
 from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, PARAMETERS,
                                               patient_from_parameters)
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
@@ -18,7 +19,6 @@ from rehab_traj_planner.ros_conversions import (
     path_to_arrays, patient_parameter_descriptors, plan_to_joint_trajectory,
     stamp_nanoseconds, tracking_error_from_msg, tracking_report_to_msg,
     tracking_set_point_from_msg, trial_report_to_msg, validate_trajectory_msg)
-from rehab_traj_planner.simulation import Reference, simulate_trial
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 

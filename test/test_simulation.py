@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 from rehab_traj_planner import plan_reach
-from rehab_traj_planner.assistance import AdaptationMemory, robot_feedforward
+from rehab_traj_planner.assist.assistance import AdaptationMemory, robot_feedforward
+from rehab_traj_planner.assist.simulation import (ArmSimulation, Impedance, Reference,
+                                                  simulate_trial)
 from rehab_traj_planner.model.dynamics import forward_dynamics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.simulation import (ArmSimulation, Impedance, Reference,
-                                           simulate_trial)
 from scipy.integrate import solve_ivp
 
 

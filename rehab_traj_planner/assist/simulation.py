@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from rehab_traj_planner.assistance import patient_torque, robot_feedforward
+from rehab_traj_planner.assist.assistance import patient_torque, robot_feedforward
 from rehab_traj_planner.model.dynamics import forward_dynamics, inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics
 from rehab_traj_planner.solvers.interpolation import QuinticHermite
