@@ -35,8 +35,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'planner_node = rehab_traj_planner.planner_node:main',
-            'mock_robot = rehab_traj_planner.mock_robot_node:main',
+            'planner_node = rehab_traj_planner.ros.planner_node:main',
+            'mock_robot = rehab_traj_planner.ros.mock_robot_node:main',
         ],
     },
 )

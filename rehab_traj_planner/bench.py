@@ -113,7 +113,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     _, ok = run_solvers(args.repeats, not args.no_gradient)
     if not args.no_ros:
-        from rehab_traj_planner import bench_ros
+        from rehab_traj_planner.ros import bench as bench_ros
         ok &= bool(bench_ros.main([]) in (0, None))
     print('all targets met' if ok else 'SOME TARGETS MISSED')
     return 0 if ok else 1

@@ -35,7 +35,7 @@ def _plan_command(args):
     plan = plan_reach(start, goal, duration, patient=patient, solver=args.solver,
                       cost=args.cost, rate=args.rate)
     if args.bag:
-        from rehab_traj_planner.bags import write_plan_bag
+        from rehab_traj_planner.ros.bags import write_plan_bag
         write_plan_bag(args.bag, plan)
     if args.json:
         json.dump(plan.as_dict(), sys.stdout)
@@ -83,7 +83,7 @@ def _field_command(args):
 
 def _ros_command(name):
     def run(args):
-        from rehab_traj_planner import ros_cli
+        from rehab_traj_planner.ros import cli as ros_cli
         return getattr(ros_cli, name)(args.ros_args)
     return run
 

@@ -1,7 +1,7 @@
 """Shared fixtures of the ROS tests."""
 
 import pytest
-from rehab_traj_planner.ros_harness import RosSession, session_domain_id
+from rehab_traj_planner.ros.harness import RosSession, session_domain_id
 
 
 @pytest.fixture

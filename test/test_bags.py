@@ -14,11 +14,12 @@ pytest.importorskip('rosbags')
 from builtin_interfaces.msg import Time  # noqa: E402, I100
 from nav_msgs.msg import Path  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
-from rehab_traj_planner import bags, plan_reach  # noqa: E402
+from rehab_traj_planner import plan_reach  # noqa: E402
 from rehab_traj_planner.assist.assistance import robot_feedforward  # noqa: E402
 from rehab_traj_planner.cli import main  # noqa: E402
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS  # noqa: E402
 from rehab_traj_planner.model.postures import POSTURES  # noqa: E402
+from rehab_traj_planner.ros import bags  # noqa: E402
 from rosbags.interfaces import QosDurability  # noqa: E402
 from rosbags.rosbag2 import Reader  # noqa: E402
 from rosbags.typesys import get_typestore, Stores  # noqa: E402
@@ -189,7 +190,7 @@ def test_plan_cli_writes_bag(tmp_path, capsys):
 def test_recorder_records_live_topics(tmp_path, plan):
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile
-    from rehab_traj_planner.ros_harness import RosSession, session_domain_id, wait_until
+    from rehab_traj_planner.ros.harness import RosSession, session_domain_id, wait_until
 
     path = tmp_path / 'live'
     trajectory, hand_path = bags.plan_messages(plan)

@@ -4,13 +4,13 @@ import os
 
 import numpy as np
 import pytest
-from rehab_traj_planner import bags
 from rehab_traj_planner.cli import main
 from rehab_traj_planner.model.goals import resolve_goal
 from rehab_traj_planner.model.kinematics import forward_kinematics
 from rehab_traj_planner.model.patient import patient_from_parameters, read_parameter_file
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.ros_cli import patient_file
+from rehab_traj_planner.ros import bags
+from rehab_traj_planner.ros.cli import patient_file
 
 PATIENTS = ('normal', 'flexor_tightness')
 REACHES = 2

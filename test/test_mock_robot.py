@@ -10,17 +10,17 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from rehab_traj_planner.mock_robot_node import MockRobotNode
 from rehab_traj_planner.model.kinematics import forward_kinematics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, read_parameter_file
 from rehab_traj_planner.model.postures import POSTURES
-from rehab_traj_planner.planner_node import PlannerNode
-from rehab_traj_planner.ros_cli import patient_file
-from rehab_traj_planner.ros_conversions import (diagnostic_values, joint_trajectory_to_arrays,
+from rehab_traj_planner.ros.cli import patient_file
+from rehab_traj_planner.ros.conversions import (diagnostic_values, joint_trajectory_to_arrays,
                                                 stamp_nanoseconds, tracking_error_from_msg)
-from rehab_traj_planner.ros_harness import (as_overrides, PlannerClient, RosSession,
+from rehab_traj_planner.ros.harness import (as_overrides, PlannerClient, RosSession,
                                             session_domain_id, set_parameters, stop_process,
                                             wait_until)
+from rehab_traj_planner.ros.mock_robot_node import MockRobotNode
+from rehab_traj_planner.ros.planner_node import PlannerNode
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 

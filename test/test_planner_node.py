@@ -21,15 +21,15 @@ from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, patient_
                                               read_parameter_file)
 from rehab_traj_planner.model.postures import (default_duration, PAPER_REACHES, POSTURES,
                                                TABLE5_DURATIONS)
-from rehab_traj_planner.planner_node import PlannerNode
 from rehab_traj_planner.planning import sample_times
-from rehab_traj_planner.ros_cli import patient_file
-from rehab_traj_planner.ros_conversions import (check_planned_trajectory, diagnostic_values,
+from rehab_traj_planner.ros.cli import patient_file
+from rehab_traj_planner.ros.conversions import (check_planned_trajectory, diagnostic_values,
                                                 joint_trajectory_to_arrays, path_to_arrays,
                                                 stamp_nanoseconds, tracking_report_to_msg,
                                                 validate_trajectory_msg)
-from rehab_traj_planner.ros_harness import (as_overrides, PlannerClient, RosSession,
+from rehab_traj_planner.ros.harness import (as_overrides, PlannerClient, RosSession,
                                             session_domain_id, stop_process, wait_until)
+from rehab_traj_planner.ros.planner_node import PlannerNode
 from sensor_msgs.msg import JointState
 import yaml
 
@@ -293,7 +293,7 @@ def test_the_patient_files_load_with_params_file():
 
 
 def test_the_planner_parameter_file_holds_the_defaults():
-    from rehab_traj_planner.planner_node import NODE_PARAMETERS
+    from rehab_traj_planner.ros.planner_node import NODE_PARAMETERS
     values = read_parameter_file(os.path.join(REPO, 'config', 'planner.yaml'))
     assert values == {name: spec[0] for name, spec in NODE_PARAMETERS.items()}
 
@@ -528,7 +528,7 @@ def test_unusable_node_parameters_are_rejected(session):
 
 
 def test_a_trajectory_the_controller_would_reject_is_never_published(session, monkeypatch):
-    import rehab_traj_planner.planner_node as planner_node
+    import rehab_traj_planner.ros.planner_node as planner_node
     build = planner_node.plan_to_joint_trajectory
 
     def moving_at_the_end(*args, **kwargs):

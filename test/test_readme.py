@@ -10,8 +10,8 @@ README = (Path(__file__).resolve().parents[1] / 'README.md').read_text(encoding=
 
 def node_parameter_names():
     pytest.importorskip('rclpy')
-    from rehab_traj_planner.mock_robot_node import NODE_PARAMETERS as MOCK
-    from rehab_traj_planner.planner_node import NODE_PARAMETERS as PLANNER
+    from rehab_traj_planner.ros.mock_robot_node import NODE_PARAMETERS as MOCK
+    from rehab_traj_planner.ros.planner_node import NODE_PARAMETERS as PLANNER
     return sorted(set(PLANNER) | set(MOCK))
 
 

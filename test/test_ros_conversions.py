@@ -13,7 +13,7 @@ from rehab_traj_planner.assist.simulation import Reference, simulate_trial
 from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, PARAMETERS,
                                               patient_from_parameters)
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.ros_conversions import (
+from rehab_traj_planner.ros.conversions import (
     check_planned_trajectory, diagnostic_array, diagnostic_values, duration_msg,
     hand_path_to_path, joint_state_arrays, joint_trajectory_to_arrays, MessageCache,
     path_to_arrays, patient_parameter_descriptors, plan_to_joint_trajectory,

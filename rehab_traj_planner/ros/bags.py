@@ -28,7 +28,7 @@ import threading
 import time
 
 from rehab_traj_planner.assist.assistance import robot_feedforward
-from rehab_traj_planner.ros_conversions import hand_path_to_path, plan_to_joint_trajectory
+from rehab_traj_planner.ros.conversions import hand_path_to_path, plan_to_joint_trajectory
 
 PLAN_TRAJECTORY_TOPIC = '/rehab_traj_planner/joint_trajectory'
 PLAN_PATH_TOPIC = '/rehab_traj_planner/hand_path'

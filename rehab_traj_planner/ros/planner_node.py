@@ -57,12 +57,12 @@ from rehab_traj_planner.model.goals import resolve_goal, resolve_start
 from rehab_traj_planner.model.patient import PARAMETER_SPECS, patient_from_parameters
 from rehab_traj_planner.model.postures import default_duration
 from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
-from rehab_traj_planner.ros_conversions import (
+from rehab_traj_planner.ros.conversions import (
     declare_patient_parameters, diagnostic_array, hand_path_to_path, joint_state_arrays,
     MessageCache, parameter_descriptor, parameter_values, patient_parameter_values,
     plan_to_joint_trajectory, python_value, stamp_nanoseconds, tracking_error_from_msg,
     tracking_set_point_from_msg, validate_trajectory_msg)
-from rehab_traj_planner.ros_harness import run_node
+from rehab_traj_planner.ros.harness import run_node
 from rehab_traj_planner.solvers.problem import COSTS
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger

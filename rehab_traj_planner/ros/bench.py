@@ -7,7 +7,7 @@ node calls ~/plan for the 9 paper reaches in turn (hand positions, Table 5
 durations) and times each call from call_async to the response, and to
 the arrival of the published JointTrajectory. It reports p50 and p99 for
 the normal and the flexor-tightness arm. Targets (normal arm): p50 <=
-10 ms, p99 <= 30 ms. Run with ``python -m rehab_traj_planner.bench_ros``.
+10 ms, p99 <= 30 ms. Run with ``python -m rehab_traj_planner.ros.bench``.
 """
 
 import argparse
@@ -22,10 +22,10 @@ import numpy as np
 from rehab_traj_planner.model.kinematics import forward_kinematics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES
-from rehab_traj_planner.planner_node import PlannerNode
-from rehab_traj_planner.ros_conversions import diagnostic_values
-from rehab_traj_planner.ros_harness import (as_overrides, PlannerClient, RosSession,
+from rehab_traj_planner.ros.conversions import diagnostic_values
+from rehab_traj_planner.ros.harness import (as_overrides, PlannerClient, RosSession,
                                             session_domain_id, wait_until)
+from rehab_traj_planner.ros.planner_node import PlannerNode
 
 TARGET_P50_MS = 10.0
 TARGET_P99_MS = 30.0
@@ -90,7 +90,7 @@ def measure(patient, repeats=30, warmup=3, process=False):
             wait_until(lambda: planner.count_subscribers('~/joint_trajectory') > 0, 5.0)
             time.sleep(0.2)
             return _time_requests(client, patient, repeats, warmup)
-    from rehab_traj_planner.ros_cli import patient_file
+    from rehab_traj_planner.ros.cli import patient_file
     domain = session_domain_id(8)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

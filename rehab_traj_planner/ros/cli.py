@@ -4,7 +4,7 @@ The ROS commands of ``python -m rehab_traj_planner``: serve, mock-robot and demo
 ``argv`` is what follows the command, ROS arguments included
 (``--ros-args --params-file FILE``, ``-p name:=value``, ``-r __ns:=/ns``).
 ``demo --bag DIR`` also records the planned trajectories and paths and the
-mock robot's joint states as a ROS 2 bag (rehab_traj_planner.bags).
+mock robot's joint states as a ROS 2 bag (rehab_traj_planner.ros.bags).
 """
 
 import argparse
@@ -19,13 +19,13 @@ PATIENT_FILES = ('normal', 'flexor_tightness')
 
 def serve(argv):
     """Run the planner node (`ros2 run rehab_traj_planner planner_node`); returns the exit code."""
-    from rehab_traj_planner.planner_node import main
+    from rehab_traj_planner.ros.planner_node import main
     return main(['rehab_traj_planner'] + list(argv or []))
 
 
 def mock_robot(argv):
     """Run the mock robot node (`ros2 run rehab_traj_planner mock_robot`); exit code."""
-    from rehab_traj_planner.mock_robot_node import main
+    from rehab_traj_planner.ros.mock_robot_node import main
     return main(['mock_robot'] + list(argv or []))
 
 
@@ -36,8 +36,8 @@ def patient_file(name):
     The source tree is searched first (the venv's editable install), then
     the package's installed share directory (a colcon workspace).
     """
-    here = os.path.dirname(os.path.abspath(__file__))
-    candidates = [os.path.join(here, os.pardir, 'config', 'patients', f'{name}.yaml')]
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    candidates = [os.path.join(package, os.pardir, 'config', 'patients', f'{name}.yaml')]
     if not os.path.isfile(candidates[0]):
         try:
             from ament_index_python.packages import get_package_share_directory
@@ -55,7 +55,7 @@ def _set_remote(client_node, node_name, values, timeout=10.0):
     """Set parameters through a node's parameter services; raise if any is rejected."""
     from rclpy.parameter_client import AsyncParameterClient
 
-    from rehab_traj_planner.ros_harness import as_overrides, wait_until
+    from rehab_traj_planner.ros.harness import as_overrides, wait_until
     remote = AsyncParameterClient(client_node, node_name)
     if not remote.wait_for_services(timeout_sec=timeout):
         raise RuntimeError(f'parameter services of {node_name} are not available')
@@ -74,9 +74,9 @@ class DemoRun:
         """Start the planner, the mock robot (as fast as possible) and a client."""
         from rclpy.parameter import Parameter
 
-        from rehab_traj_planner.mock_robot_node import MockRobotNode
-        from rehab_traj_planner.planner_node import PlannerNode
-        from rehab_traj_planner.ros_harness import PlannerClient, wait_until
+        from rehab_traj_planner.ros.mock_robot_node import MockRobotNode
+        from rehab_traj_planner.ros.planner_node import PlannerNode
+        from rehab_traj_planner.ros.harness import PlannerClient, wait_until
         context = session.context
         self.namespace = namespace
         self.planner = session.spin(PlannerNode(context=context, namespace=namespace))
@@ -109,7 +109,7 @@ class DemoRun:
     def reach(self, start, goal, patient):
         """Plan start -> goal (joint postures) through ~/plan and execute it; returns a row."""
         from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed
-        from rehab_traj_planner.ros_conversions import (diagnostic_values,
+        from rehab_traj_planner.ros.conversions import (diagnostic_values,
                                                         joint_trajectory_to_arrays,
                                                         path_to_arrays,
                                                         tracking_error_from_msg)
@@ -271,7 +271,7 @@ class DemoRecorder:
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from rehab_traj_planner.ros_harness import wait_until
+        from rehab_traj_planner.ros.harness import wait_until
         self.bag = bag
         self.trajectory_topic = run.planner.resolve_topic_name('~/joint_trajectory')
         self.path_topic = run.planner.resolve_topic_name('~/hand_path')
@@ -304,7 +304,7 @@ class DemoRecorder:
         may still be working through a trial's burst of joint states when the
         trial is over. Return True if it caught up within ``timeout`` s.
         """
-        from rehab_traj_planner.ros_harness import wait_until
+        from rehab_traj_planner.ros.harness import wait_until
 
         def done():
             counts = self.bag.counts
@@ -332,7 +332,7 @@ def open_bag(path, storage='mcap'):
     Like ``ros2 bag record -o``, refuse a path that exists, unless it is an
     empty directory (which the bag then takes): raise ValueError.
     """
-    from rehab_traj_planner.bags import BagRecorder
+    from rehab_traj_planner.ros.bags import BagRecorder
     if os.path.isdir(path) and not os.listdir(path):
         os.rmdir(path)
     elif os.path.exists(path):
@@ -362,7 +362,7 @@ def demo(argv):
     """
     from rehab_traj_planner.model.patient import patient_from_parameters
     from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES
-    from rehab_traj_planner.ros_harness import RosSession, session_domain_id
+    from rehab_traj_planner.ros.harness import RosSession, session_domain_id
 
     parser = argparse.ArgumentParser(prog='python -m rehab_traj_planner demo',
                                      description=demo.__doc__.strip().splitlines()[0])

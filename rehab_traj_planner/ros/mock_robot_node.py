@@ -43,11 +43,11 @@ from rclpy.node import Node
 from rclpy.time import Time
 from rehab_traj_planner.assist.simulation import ArmSimulation, HOLD_BLOCK, Impedance, Reference
 from rehab_traj_planner.model.patient import patient_from_parameters, read_parameter_file
-from rehab_traj_planner.ros_conversions import (
+from rehab_traj_planner.ros.conversions import (
     diagnostic_array, float_array, joint_trajectory_to_arrays, parameter_descriptor,
     parameter_values, patient_parameter_descriptors, patient_parameter_values,
     trial_report_to_msg, validate_trajectory_msg)
-from rehab_traj_planner.ros_harness import run_node
+from rehab_traj_planner.ros.harness import run_node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
