@@ -61,7 +61,7 @@ demo: $(STAMP)
 	$(VPY) -m rehab_traj_planner demo $(if $(BAG),--bag $(BAG))
 
 bench: $(STAMP)
-	$(VPY) -m rehab_traj_planner.bench
+	$(VPY) -m rehab_traj_planner.paper.bench
 
 reproduce: $(STAMP)
 	$(VPY) -m rehab_traj_planner reproduce --out out/reproduce

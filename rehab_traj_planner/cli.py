@@ -89,7 +89,7 @@ def _ros_command(name):
 
 
 def _reproduce_command(args):
-    from rehab_traj_planner.reproduce import reproduce
+    from rehab_traj_planner.paper.reproduce import reproduce
     reproduce(args.out, quick=args.quick)
 
 

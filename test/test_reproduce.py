@@ -6,10 +6,10 @@ import dataclasses
 
 import numpy as np
 import pytest
-from rehab_traj_planner import reproduce as rp
 from rehab_traj_planner.cli import main
 from rehab_traj_planner.model.muscles import PAPER_GEOMETRY, workspace_mean_lengths
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.paper import reproduce as rp
 from scipy.signal import find_peaks
 
 PNG = b'\x89PNG\r\n\x1a\n'

@@ -106,7 +106,7 @@ def run_solvers(repeats, with_gradient):
 
 def main(argv=None):
     """Run the benchmark; exit non-zero when a target is missed."""
-    parser = argparse.ArgumentParser(prog='python -m rehab_traj_planner.bench')
+    parser = argparse.ArgumentParser(prog='python -m rehab_traj_planner.paper.bench')
     parser.add_argument('--repeats', type=int, default=31, help='timed solves per reach')
     parser.add_argument('--no-gradient', action='store_true', help='skip the slow solver')
     parser.add_argument('--no-ros', action='store_true', help='skip the ROS round-trip')

@@ -1019,7 +1019,7 @@ def write_report(results, out, claims, elapsed):
                   '"J gradient" column is empty elsewhere and the iteration claim rests on '
                   'one reach. Run `make reproduce` for the full set.', '']
     lines += [MODEL_TEXT, '## Claims', '',
-              'Each row is computed from the plans by `rehab_traj_planner.reproduce.'
+              'Each row is computed from the plans by `rehab_traj_planner.paper.reproduce.'
               'claim_rows`; the criterion of each is in the last column.', '',
               _markdown_table(claims_table_rows(claims),
                               ['claim', 'measured', 'verdict', 'how']), '']
