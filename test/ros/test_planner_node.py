@@ -35,7 +35,7 @@ import yaml
 
 pytestmark = pytest.mark.ros
 JOINTS = ['shoulder', 'elbow']
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _names = itertools.count()
 
 

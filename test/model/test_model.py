@@ -20,7 +20,7 @@ from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_f
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, reach_distance
 from scipy.integrate import cumulative_trapezoid, solve_ivp
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'patients'
+CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'patients'
 RNG = np.random.default_rng(7)
 ALL_MUSCLES = PassiveMuscles.build(TABLE1, [True] * 6, [0.9] * 6,
                                    [120.0, 120.0, 120.0, 120.0, 100.0, 100.0], 1.0)
