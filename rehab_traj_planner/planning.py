@@ -10,7 +10,8 @@ from rehab_traj_planner.metrics import trajectory_metrics
 from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed, UnreachableError
 from rehab_traj_planner.model.patient import NORMAL, Patient
-from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.fast import InfeasibleError, solve_fast
+from rehab_traj_planner.solvers.polynomial import solve_polynomial
 from rehab_traj_planner.solvers.problem import COSTS, minimum_jerk_motion, ReachProblem
 
 SOLVERS = ('fast', 'gradient')
@@ -155,15 +156,21 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     if np.allclose(start, goal, atol=1e-9):
         raise ValueError('start and goal are the same posture: there is nothing to plan')
     problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
-                           patient.rom_lower, patient.rom_upper, cost)
+                           patient.rom_lower, patient.rom_upper, cost,
+                           max_joint_velocity=patient.max_joint_velocity)
     t = sample_times(duration, rate)
     began = time.perf_counter()
     if cost == 'jerk':
         evaluate, value, iterations, message = _jerk_solution(problem)
         history = []
     else:
-        if solver == 'fast':
-            solution = solve_fast(problem, check_times=t)
+        if solver == 'fast' and cost == 'torque':
+            try:
+                solution = solve_fast(problem)
+            except InfeasibleError as err:
+                raise PlanningError(str(err)) from None
+        elif solver == 'fast':
+            solution = solve_polynomial(problem, check_times=t)
         else:
             from rehab_traj_planner.solvers.gradient import solve_gradient
             solution = solve_gradient(problem)

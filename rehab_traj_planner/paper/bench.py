@@ -18,7 +18,7 @@ from rehab_traj_planner.model.dynamics import forward_dynamics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.planning import plan_reach
-from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.fast import default_segments, solve_fast
 from rehab_traj_planner.solvers.problem import ReachProblem
 from scipy.integrate import solve_ivp
 
@@ -71,7 +71,7 @@ def run_solvers(repeats, with_gradient):
             fast = solve_fast(problem)
             seconds = _median_time(lambda: solve_fast(problem), repeats)
             times.append(seconds)
-            fine = solve_fast(problem, terms=30)
+            fine = solve_fast(problem, segments=2 * default_segments(problem))
             rel = abs(fast.cost - fine.cost) / fine.cost
             goal = _goal_error_deg(patient, reach)
             row = {'arm': patient.name, 'reach': '-'.join(reach), 'cost': fast.cost,

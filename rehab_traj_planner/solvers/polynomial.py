@@ -1,5 +1,8 @@
 """
-Millisecond minimum-cost solver: Gauss-Newton over a polynomial joint path.
+Global-polynomial solver: Gauss-Newton over one Chebyshev series per joint.
+
+The solver of the torque-change cost, and a reference for the spline solver
+(solvers.fast) in tests.
 
 The arm is fully actuated, so tau follows from q, qd, qdd by inverse dynamics
 (eq. 3). The joint path is
@@ -431,8 +434,8 @@ def default_terms(problem):
     return base + TERMS_PER_DOUBLING * doublings
 
 
-def solve_fast(problem, *, terms=None, max_iterations=None, tol=1e-10,
-               check_times=None):
+def solve_polynomial(problem, *, terms=None, max_iterations=None, tol=1e-10,
+                     check_times=None):
     """
     Solve the minimum-torque (or torque-change) reach to convergence in milliseconds.
 

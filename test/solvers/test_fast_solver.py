@@ -8,7 +8,7 @@ from rehab_traj_planner import plan_reach, PlanningError
 from rehab_traj_planner.model.dynamics import forward_dynamics, inverse_dynamics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.fast import default_segments, solve_fast
 from rehab_traj_planner.solvers.problem import (minimum_jerk_motion, minimum_jerk_profile,
                                                 ReachProblem)
 from scipy.integrate import simpson, solve_ivp
@@ -89,7 +89,8 @@ def test_optimum_beats_the_minimum_jerk_initial_guess():
 
 def test_cost_matches_a_high_resolution_solution_on_a_tight_reach():
     problem = problem_of('S1', 'T2', FLEXOR_TIGHTNESS)
-    default, fine = solve_fast(problem), solve_fast(problem, terms=28)
+    default = solve_fast(problem)
+    fine = solve_fast(problem, segments=2 * default_segments(problem))
     assert default.converged and fine.converged
     assert default.cost == pytest.approx(fine.cost, rel=1e-5)
 
@@ -159,7 +160,9 @@ def test_a_solve_that_does_not_converge_is_reported():
 
 def test_a_plan_faster_than_the_patient_may_move_is_refused():
     slow = patient_from_parameters({'max_joint_velocity': [1.0, 1.0]})
-    with pytest.raises(PlanningError, match='above this patient.s limit 57 deg/s'):
+    # The shoulder moves 105 deg: at 57 deg/s no path does it in less than 1.83 s.
+    with pytest.raises(PlanningError, match='speed limit 57 deg/s: the shortest feasible '
+                                            'duration is above 1.833 s'):
         paper_plan('S1', 'T3', patient=slow)
 
 
@@ -195,9 +198,9 @@ def test_slow_tightness_reaches_converge_to_the_optimum(reach, scale):
     problem = problem_of(*reach, FLEXOR_TIGHTNESS)
     slow = ReachProblem(problem.start, problem.goal, problem.duration * scale, problem.arm,
                         problem.muscles, problem.rom_lower, problem.rom_upper)
-    default, fine = solve_fast(slow), solve_fast(slow, terms=40)
+    default, fine = solve_fast(slow), solve_fast(slow, segments=2 * default_segments(slow))
     assert default.converged and fine.converged
-    assert default.cost == pytest.approx(fine.cost, rel=1e-4)
+    assert default.cost == pytest.approx(fine.cost, rel=1e-5)
     t = np.linspace(0.0, slow.duration, 4001)
     q, qd, qdd, _ = minimum_jerk_motion(slow, t)
     assert default.cost < dense_cost(FLEXOR_TIGHTNESS, t, q, qd, qdd)
@@ -206,7 +209,8 @@ def test_slow_tightness_reaches_converge_to_the_optimum(reach, scale):
 def test_a_five_second_reach_is_as_accurate_as_a_paper_reach():
     problem = problem_of('S1', 'T3', NORMAL)
     slow = ReachProblem(problem.start, problem.goal, 5.0, problem.arm)
-    assert solve_fast(slow).cost == pytest.approx(solve_fast(slow, terms=48).cost, rel=1e-5)
+    fine = solve_fast(slow, segments=2 * default_segments(slow))
+    assert solve_fast(slow).cost == pytest.approx(fine.cost, rel=1e-5)
 
 
 @pytest.mark.parametrize('reach', [('S1', 'T3'), ('S2', 'T2'), ('S3', 'T1')])
@@ -215,27 +219,46 @@ def test_torque_change_converges_on_tight_reaches(reach):
     assert plan.converged and plan.cost > 0.0
 
 
-@pytest.mark.parametrize('cost, scale', [('torque', 1.0), ('torque', 3.0),
-                                         ('torque_change', 1.0)])
-def test_newton_derivatives_match_finite_differences_across_kinks(cost, scale):
+@pytest.mark.parametrize('scale', [1.0, 3.0])
+def test_newton_derivatives_match_finite_differences_across_kinks(scale):
     from rehab_traj_planner.solvers import fast
     base = problem_of('S1', 'T2', FLEXOR_TIGHTNESS)
     problem = ReachProblem(base.start, base.goal, base.duration * scale, base.arm,
-                           base.muscles, base.rom_lower, base.rom_upper, cost)
-    path = fast._Path(problem, fast.default_terms(problem))
-    c = fast._initial_coefficients(path)
-    terms = fast._COST_TERMS[cost]
+                           base.muscles, base.rom_lower, base.rom_upper)
+    attempt = fast._Attempt(problem, 6)
+    x = attempt.anchor
+    cost = attempt.cost
+    assert cost.quadrature.crossings(attempt.path.full(x))[0].size > 0
+    _, grad, hess_band, _ = cost(x, 2)
+    n = x.size
+    hess = np.zeros((n, n))
+    for d in range(hess_band.shape[0]):   # upper band storage: row BAND - d is diagonal d
+        k = hess_band.shape[0] - 1 - d
+        idx = np.arange(n - k)
+        hess[idx, idx + k] = hess[idx + k, idx] = hess_band[d, k:]
+    h = 1e-6
+    steps = np.eye(n) * h
+    fd_grad = np.array([(cost(x + e, 0)[0] - cost(x - e, 0)[0]) / (2 * h) for e in steps])
+    assert grad == pytest.approx(fd_grad, abs=1e-6 * np.abs(fd_grad).max())
+    fd_hess = np.column_stack([(cost(x + e, 2)[1] - cost(x - e, 2)[1]) / (2 * h) for e in steps])
+    assert hess == pytest.approx(fd_hess, abs=1e-6 * np.abs(fd_hess).max())
+
+
+def test_torque_change_derivatives_match_finite_differences_across_kinks():
+    from rehab_traj_planner.solvers import polynomial
+    base = problem_of('S1', 'T2', FLEXOR_TIGHTNESS)
+    problem = ReachProblem(base.start, base.goal, base.duration, base.arm, base.muscles,
+                           base.rom_lower, base.rom_upper, 'torque_change')
+    path = polynomial._Path(problem, polynomial.default_terms(problem))
+    c = polynomial._initial_coefficients(path)
+    terms = polynomial._COST_TERMS['torque_change']
     assert path.crossings(c)[0].size > 0
-    _, grad, _, hess = terms(path, c, 2)
+    _, grad, _, _ = terms(path, c, 2)
     h = 1e-6
     steps = [e.reshape(c.shape) * h for e in np.eye(c.size)]
     fd_grad = np.array([(terms(path, c + e, 0)[0] - terms(path, c - e, 0)[0]) / (2 * h)
                         for e in steps])
     assert grad == pytest.approx(fd_grad, abs=1e-6 * np.abs(fd_grad).max())
-    if hess is not None:
-        fd_hess = np.column_stack([(terms(path, c + e, 1)[1] - terms(path, c - e, 1)[1])
-                                   / (2 * h) for e in steps])
-        assert hess == pytest.approx(fd_hess, abs=1e-6 * np.abs(fd_hess).max())
 
 
 def test_a_de_leva_patient_plans_its_own_arm():

@@ -1,0 +1,790 @@
+"""
+Millisecond minimum-torque solver: Newton over quintic B-spline joint paths.
+
+The arm is fully actuated, so tau follows from q, qd, qdd by inverse dynamics
+(eq. 3), and J (eq. 22) is a function of the spline's control points
+(solvers.spline). J is integrated by Gauss-Legendre quadrature on each
+segment, split at the times where a muscle crosses l = l0, so the kink of
+eq. (12) is integrated exactly; the exact Hessian carries the moving split
+points' term. Limits are linear inequalities on the control points (convex
+hull: range of motion, excursion, speed) or nonlinear rows at check points
+(hand corridor), handled by a primal-dual interior-point method whose Newton
+systems stay banded.
+"""
+
+import math
+import time
+
+import numpy as np
+from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, \
+    inverse_dynamics_partials
+from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian, UnreachableError
+from rehab_traj_planner.model.muscles import passive_force
+from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
+    minimum_jerk_profile
+from rehab_traj_planner.solvers.spline import BAND, gauss, greville, LOCAL, QuinticPath, \
+    refinement, velocity_matrix, WIDTH
+from scipy.linalg import cho_solve_banded, cholesky_banded
+
+SEGMENT_TIME = 0.05       # s between knots
+MIN_SEGMENTS = 16
+MAX_SEGMENTS = 400
+NODES = 6                 # Gauss nodes per segment (or per piece between crossings)
+REFINE = 4                # sub-knots per segment of the polygons that carry the limits
+CORRIDOR_CHECKS = 8       # corridor check times per segment
+CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
+MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
+PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
+TIME_LIMIT_MESSAGE = 'time limit reached'
+JOINTS = ('shoulder', 'elbow')
+
+
+class InfeasibleError(ValueError):
+    """No path satisfies the problem's limits; the message names the binding limit."""
+
+
+class DeadlineReached(Exception):
+    """The caller's deadline passed between two iterations."""
+
+
+def default_segments(problem):
+    """Return the knot count: one segment per SEGMENT_TIME, at least MIN_SEGMENTS."""
+    return int(min(MAX_SEGMENTS, max(MIN_SEGMENTS, math.ceil(problem.duration / SEGMENT_TIME))))
+
+
+class _Band:
+    """Scatter local (b, 12, 12) blocks and (b, 12) vectors into banded global form."""
+
+    def __init__(self, size):
+        self.size = size
+        a, b = np.triu_indices(LOCAL)
+        self._a, self._b = a, b
+        self._row = (BAND + a - b) * size + b     # flat offset of (a, b) at segment 0
+
+    def vector(self, seg, local):
+        idx = 2 * seg[:, None] + np.arange(LOCAL)
+        return np.bincount(idx.ravel(), local.ravel(), minlength=self.size)
+
+    def matrix(self, seg, blocks):
+        idx = self._row + 2 * seg[:, None]
+        return np.bincount(idx.ravel(), blocks[:, self._a, self._b].ravel(),
+                           minlength=(BAND + 1) * self.size).reshape(BAND + 1, self.size)
+
+
+def _lift(basis):
+    """Return L with z = (q1, q2, qd1, qd2, qdd1, qdd2) = L P_local: (n, 6, 12)."""
+    b = np.stack(basis, axis=1)                                   # (n, 3 orders, 6 points)
+    out = np.zeros((b.shape[0], 3, 2, WIDTH, 2))
+    out[:, :, 0, :, 0] = b
+    out[:, :, 1, :, 1] = b
+    return out.reshape(-1, 6, LOCAL)
+
+
+class _Blocks:
+    """Quadrature nodes in blocks of NODES, one block per segment or per piece of one."""
+
+    def __init__(self, path, seg, x, w):
+        self.seg = seg                                            # (b,)
+        self.node_seg = np.repeat(seg, NODES)
+        self.w = w                                                # (b * NODES,)
+        self.basis = path.basis(self.node_seg, x, 3)
+        self.lift = _lift(self.basis)
+
+
+class _Nodes:
+    """Quadrature of one path: Gauss nodes per segment, split at l = l0 crossings."""
+
+    def __init__(self, path):
+        self.path = path
+        n = path.segments
+        self.xg, self.wg = gauss(NODES)
+        seg = np.arange(n)
+        self.whole = _Blocks(path, seg, np.tile(self.xg, n), np.tile(self.wg, n) * path.h)
+        muscles = path.problem.muscles
+        self.active = path.problem.muscles_active
+        if self.active:
+            self.rows = muscles.crossing_coefficients()          # (k, 3)
+            xs = np.linspace(0.0, 1.0, CROSSING_SAMPLES)
+            self.sample_seg = np.repeat(seg, CROSSING_SAMPLES)
+            self.sample_basis = path.basis(self.sample_seg, np.tile(xs, n), 1)[0]
+
+    def crossings(self, p):
+        """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
+        empty = (np.empty(0, dtype=int), np.empty(0), np.empty(0, dtype=int))
+        if not self.active:
+            return empty
+        path = self.path
+        q = path.values(p, self.sample_seg, [self.sample_basis])[0]
+        g = (q @ self.rows[:, :2].T + self.rows[:, 2]).reshape(path.segments, CROSSING_SAMPLES,
+                                                               -1)
+        seg, i, muscle = np.nonzero(np.sign(g[:, :-1]) * np.sign(g[:, 1:]) < 0.0)
+        if seg.size == 0:
+            return empty
+        # l(x) - l0 on a segment is a quintic in x; Newton inside its bracket.
+        loc = path.local_points(p, seg)                           # (s, 6, 2)
+        lever = self.rows[muscle, :2]
+        coef = np.einsum('sap,sa->sp', path.coef[seg], np.einsum('saj,sj->sa', loc, lever))
+        coef[:, 0] += self.rows[muscle, 2]
+        lo = i / (CROSSING_SAMPLES - 1.0)
+        hi = (i + 1) / (CROSSING_SAMPLES - 1.0)
+        ga, gb = g[seg, i, muscle], g[seg, i + 1, muscle]
+        root = lo - ga * (hi - lo) / (gb - ga)
+        powers = np.arange(WIDTH)
+        for _ in range(4):
+            value = np.sum(coef * root[:, None] ** powers, axis=1)
+            slope = np.sum(coef[:, 1:] * powers[1:] * root[:, None] ** powers[:-1], axis=1)
+            root = np.clip(root - value / np.where(slope == 0.0, 1.0, slope), lo, hi)
+        order = np.lexsort((root, seg))
+        return seg[order], root[order], muscle[order]
+
+    def blocks(self, p):
+        """
+        Return the quadrature blocks for control points p, and the crossings.
+
+        Segments with a crossing keep their block at zero weight and gain one
+        block per piece between crossings.
+        """
+        cross = self.crossings(p)
+        if cross[0].size == 0:
+            return [self.whole], cross
+        path = self.path
+        split = np.unique(cross[0])
+        whole = _Blocks.__new__(_Blocks)
+        whole.__dict__.update(self.whole.__dict__)
+        w = self.whole.w.reshape(-1, NODES).copy()
+        w[split] = 0.0
+        whole.w = w.ravel()
+        segs, xs, ws = [], [], []
+        for k in split:
+            edges = np.concatenate(([0.0], cross[1][cross[0] == k], [1.0]))
+            for lo, hi in zip(edges[:-1], edges[1:]):
+                if hi - lo < 1e-12:
+                    continue
+                segs.append(k)
+                xs.append(lo + (hi - lo) * self.xg)
+                ws.append((hi - lo) * path.h * self.wg)
+        pieces = _Blocks(path, np.array(segs), np.concatenate(xs), np.concatenate(ws))
+        return [whole, pieces], cross
+
+
+def _crossing_blocks(path, p, cross, tau_of):
+    """
+    Hessian blocks from the moving split points: dJ/dP jumps across each crossing.
+
+    At a crossing of muscle m, d tau / dP jumps by k D_m^T (D_m B) with k = dF/dl
+    at l0+ (eq. 12), and the crossing time moves by dt_s/dP = -(D_m B) / (dl/dt).
+    """
+    seg, x, muscle = cross
+    mus = path.problem.muscles
+    basis = path.basis(seg, x, 3)
+    q, qd, qdd = path.values(p, seg, basis)
+    tau = tau_of(q, qd, qdd)
+    lever = mus.jacobian[muscle]                                  # (s, 2)
+    _, kink = passive_force(mus.l0[muscle], mus.l0[muscle], mus.f0[muscle], mus.k_sh)
+    dl_dt = np.einsum('si,si->s', lever, qd)
+    dl = (basis[0][:, :, None] * lever[:, None, :]).reshape(seg.size, LOCAL)   # D_m B
+    scale = 2.0 * kink * np.einsum('si,si->s', tau, lever) / np.abs(dl_dt)
+    return seg, scale[:, None, None] * dl[:, :, None] * dl[:, None, :]
+
+
+def _project(lift, hz):
+    """Return sum over each block's nodes of L^T Hz L: (b, 12, 12) from (n, 6, 6)."""
+    t = (hz @ lift).reshape(-1, NODES * 6, LOCAL)
+    return np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2) @ t
+
+
+class TorqueCost:
+    """J = int tau^T tau dt (eq. 22) over a QuinticPath, with exact derivatives."""
+
+    def __init__(self, path):
+        self.path = path
+        self.quadrature = _Nodes(path)
+        self.band = _Band(2 * path.count)
+        problem = path.problem
+        self.arm, self.muscles = problem.arm, problem.muscles
+        lo = 2 * path.fixed
+        self.free = slice(lo, 2 * path.count - lo)
+
+    def __call__(self, x, order=2):
+        """
+        Return J and, for order 2, the gradient, the exact Hessian and Gauss-Newton (bands).
+
+        Gauss-Newton is a callable, evaluated only if the Hessian is not positive definite.
+        """
+        path = self.path
+        p = path.full(x)
+        blocks, cross = self.quadrature.blocks(p)
+        parts = [self._block(blk, p, order) for blk in blocks]
+        cost = sum(part[0] for part in parts)
+        if order == 0:
+            return cost, None, None, None
+        seg = np.concatenate([blk.seg for blk in blocks])
+        grad = self.band.vector(seg, np.concatenate([part[1] for part in parts]))[self.free]
+        hseg, hblocks = [seg], [part[2] for part in parts]
+        if cross[0].size:
+            kseg, kblocks = _crossing_blocks(path, p, cross, self._torque)
+            hseg.append(kseg)
+            hblocks.append(kblocks)
+        hess = self.band.matrix(np.concatenate(hseg), np.concatenate(hblocks))[:, self.free]
+
+        def gauss_newton():
+            gn = np.concatenate([_project(blk.lift, part[3]) for blk, part in zip(blocks, parts)])
+            return self.band.matrix(seg, gn)[:, self.free]
+        return cost, grad, hess, gauss_newton
+
+    def _block(self, blk, p, order):
+        """Return J, local gradients, Hessian blocks and z-space Gauss-Newton of one block set."""
+        q, qd, qdd = self.path.values(p, blk.node_seg, blk.basis)
+        tau, dq, dqd, mass = inverse_dynamics_partials(self.arm, q, qd, qdd, self.muscles)
+        wtau = blk.w[:, None] * tau
+        cost = float(np.vdot(wtau, tau))
+        if order == 0:
+            return (cost,)
+        lift = blk.lift
+        dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
+        gz = 2.0 * np.einsum('nij,ni->nj', dz, wtau)                  # dJ/dz per node
+        local = (np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2)
+                 @ gz.reshape(-1, NODES * 6, 1))[:, :, 0]
+        gnz = 2.0 * blk.w[:, None, None] * (np.swapaxes(dz, 1, 2) @ dz)
+        # Second-order term sum_i w tau_i d2 tau_i/dz2 of eq. (3).
+        hz = gnz + 2.0 * inverse_dynamics_curvature(self.arm, q, qd, qdd, wtau, self.muscles)
+        return cost, local, _project(lift, hz), gnz
+
+    def _torque(self, q, qd, qdd):
+        return self.path.problem.torque(q, qd, qdd)
+
+
+class _Rows:
+    """
+    Inequality rows g(x) <= b on the free variables, each with a few neighbouring entries.
+
+    ``cols`` (R, W) ascending and ``coefs`` (R, W) hold the Jacobian of g;
+    padding entries have coefficient 0.
+    """
+
+    def __len__(self):
+        return self.cols.shape[0]
+
+    def linearize(self, x):
+        """Refresh the Jacobian at x (linear rows keep theirs)."""
+
+    def direction(self, dx):
+        """Return G dx."""
+        return np.sum(self.coefs * dx[self.cols], axis=1)
+
+    def transpose(self, y):
+        """Return G^T y."""
+        return np.bincount(self.cols.ravel(), (self.coefs * y[:, None]).ravel(),
+                           minlength=self.size)
+
+    def add_weighted(self, band, sigma):
+        """Add G^T diag(sigma) G to an upper band matrix in place."""
+        width = self.cols.shape[1]
+        a, b = np.triu_indices(width)
+        rows = BAND + self.cols[:, a] - self.cols[:, b]
+        values = sigma[:, None] * self.coefs[:, a] * self.coefs[:, b]
+        values[:, a != b] *= np.where(self.cols[:, a] == self.cols[:, b], 0.0, 1.0)[:, a != b]
+        flat = rows * self.size + self.cols[:, b]
+        band += np.bincount(flat.ravel(), values.ravel(),
+                            minlength=band.size).reshape(band.shape)
+
+
+def _local_rows(matrix, const, bound, joint, size):
+    """
+    Turn dense rows (R, free points of one joint) with matrix p + const <= bound into _Rows.
+
+    Rows without a free entry are constant and dropped (they hold by construction).
+    """
+    nonzero = matrix != 0.0
+    keep = np.any(nonzero, axis=1)
+    matrix, const, bound, nonzero = matrix[keep], const[keep], bound[keep], nonzero[keep]
+    first = np.argmax(nonzero, axis=1)
+    width = WIDTH
+    first = np.minimum(first, max(matrix.shape[1] - width, 0))
+    cols = np.minimum(first[:, None] + np.arange(width), matrix.shape[1] - 1)
+    coefs = np.take_along_axis(matrix, cols, axis=1)
+    coefs[:, 1:] *= cols[:, 1:] != cols[:, :-1]
+    out = _Rows()
+    out.cols, out.coefs, out.size = 2 * cols + joint, coefs, size
+    out.bounds = bound - const
+    return out
+
+
+class LinearLimits(_Rows):
+    """
+    The box and speed limits as linear rows on the free control points.
+
+    By the convex-hull property a path lies within the extremes of any of its
+    control polygons, and its velocity within those of the velocity spline's.
+    The rows bound the polygons after knot insertion (REFINE sub-knots per
+    segment), which are O(h^2) closer to the curve than the spline's own.
+    """
+
+    def __init__(self, path):
+        problem = path.problem
+        f, count = path.fixed, path.count
+        free = slice(f, count - f)
+        self.size = 2 * path.free
+        refine = refinement(path.segments, REFINE)                 # fine P = A P
+        velocity = velocity_matrix(path.segments * REFINE, problem.duration) @ refine
+        lower, upper = _box(problem)
+        ends = np.stack((problem.start, problem.goal))
+        parts = []
+        for j in range(2):
+            fixed_p = np.zeros(count)
+            fixed_p[:f], fixed_p[count - f:] = ends[0, j], ends[1, j]
+            for matrix, low, high in ((refine, lower[j], upper[j]),
+                                      (velocity, *self._speed(problem, j))):
+                const = matrix @ fixed_p
+                for bound, sign in ((high, 1.0), (low, -1.0)):
+                    if np.isfinite(bound):
+                        parts.append(_local_rows(sign * matrix[:, free], sign * const,
+                                                 np.full(matrix.shape[0], sign * bound), j,
+                                                 self.size))
+        parts = [part for part in parts if len(part)]
+        self.cols = np.concatenate([part.cols for part in parts]) if parts else \
+            np.zeros((0, WIDTH), dtype=int)
+        self.coefs = np.concatenate([part.coefs for part in parts]) if parts else \
+            np.zeros((0, WIDTH))
+        self.bounds = np.concatenate([part.bounds for part in parts]) if parts else np.zeros(0)
+
+    @staticmethod
+    def _speed(problem, joint):
+        vmax = problem.max_joint_velocity
+        limit = np.inf if vmax is None else vmax[joint]
+        return -limit, limit
+
+    def slack(self, x):
+        """Return b - G x."""
+        return self.bounds - np.sum(self.coefs * x[self.cols], axis=1)
+
+
+class CorridorLimits(_Rows):
+    """
+    |n . (hand - hand0)| <= r at check times: the hand within r of the start-goal line.
+
+    Rows at CORRIDOR_CHECKS times per segment, linearised (Gauss-Newton) each step.
+    """
+
+    def __init__(self, path):
+        problem = path.problem
+        self.path, self.size = path, 2 * path.free
+        self.radius = problem.hand_corridor
+        hand = forward_kinematics(problem.arm, np.stack((problem.start, problem.goal)))
+        along = hand[1] - hand[0]
+        self.origin = hand[0]
+        self.normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+        n = path.segments
+        x = (np.arange(CORRIDOR_CHECKS) + 0.5) / CORRIDOR_CHECKS
+        self.seg = np.repeat(np.arange(n), CORRIDOR_CHECKS)
+        self.basis = path.basis(self.seg, np.tile(x, n), 1)[0]               # (c, 6)
+        local = 2 * self.seg[:, None] + np.arange(LOCAL) - 2 * path.fixed
+        self._inside = (local >= 0) & (local < self.size)
+        self.cols = np.tile(np.clip(local, 0, self.size - 1), (2, 1))
+        self.coefs = np.zeros(self.cols.shape)
+
+    def _distance(self, x):
+        p = self.path.full(x)
+        q = self.path.values(p, self.seg, [self.basis])[0]
+        return q, (forward_kinematics(self.path.problem.arm, q) - self.origin) @ self.normal
+
+    def slack(self, x):
+        """Return r - d and r + d at the check times."""
+        _, d = self._distance(x)
+        return np.concatenate((self.radius - d, self.radius + d))
+
+    def linearize(self, x):
+        """dd/dP_local = n^T J_hand(q) B."""
+        q, _ = self._distance(x)
+        grad = np.einsum('i,nij->nj', self.normal, jacobian(self.path.problem.arm, q))
+        local = (self.basis[:, :, None] * grad[:, None, :]).reshape(-1, LOCAL) * self._inside
+        self.coefs = np.concatenate((local, -local))
+
+
+class _Limits:
+    """All inequality rows of a problem, stacked: slack(x) = b - g(x) > 0 inside."""
+
+    def __init__(self, sets):
+        self.sets = [part for part in sets if len(part)]
+        self.sizes = [len(part) for part in self.sets]
+
+    def __len__(self):
+        return sum(self.sizes)
+
+    def _split(self, y):
+        return np.split(y, np.cumsum(self.sizes)[:-1])
+
+    def slack(self, x):
+        return np.concatenate([part.slack(x) for part in self.sets]) if self.sets \
+            else np.zeros(0)
+
+    def strict(self, x):
+        return all(np.all(part.slack(x) > 0.0) for part in self.sets)
+
+    def linearize(self, x):
+        for part in self.sets:
+            part.linearize(x)
+
+    def direction(self, dx):
+        return np.concatenate([part.direction(dx) for part in self.sets])
+
+    def transpose(self, y):
+        return sum(part.transpose(v) for part, v in zip(self.sets, self._split(y)))
+
+    def add_weighted(self, band, sigma):
+        for part, v in zip(self.sets, self._split(sigma)):
+            part.add_weighted(band, v)
+
+
+def _box(problem):
+    """Return per-joint lower and upper bounds: the range of motion and the excursion limit."""
+    lower, upper = problem.rom_lower.copy(), problem.rom_upper.copy()
+    if problem.max_excursion > 0.0:
+        lo = np.minimum(problem.start, problem.goal) - problem.max_excursion
+        hi = np.maximum(problem.start, problem.goal) + problem.max_excursion
+        lower, upper = np.maximum(lower, lo), np.minimum(upper, hi)
+    return lower, upper
+
+
+def _solve_band(band, rhs):
+    """Return the solution of a banded SPD system, or None if not positive definite."""
+    try:
+        factor = cholesky_banded(band, lower=False, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    step = cho_solve_banded((factor, False), rhs, check_finite=False)
+    return step if np.all(np.isfinite(step)) else None
+
+
+def _direction(cost_terms, sigma_band, rhs):
+    """Newton direction: the exact Hessian if positive definite, else Gauss-Newton, else damped."""
+    hess, gauss_newton = cost_terms[2], cost_terms[3]
+    extra = 0.0 if sigma_band is None else sigma_band
+    step = _solve_band(hess + extra, rhs)
+    if step is not None:
+        return step
+    band = gauss_newton() + extra
+    step = _solve_band(band, rhs)
+    if step is not None:
+        return step
+    shift = 1e-10 * max(np.max(np.abs(band[BAND])), 1e-300)
+    for _ in range(12):
+        damped = band.copy()
+        damped[BAND] += shift
+        step = _solve_band(damped, rhs)
+        if step is not None:
+            return step
+        shift *= 10.0
+    return None
+
+
+class _Solver:
+    """Newton while the limits hold, then a primal-dual interior point on them."""
+
+    def __init__(self, cost, limits, deadline, tol, max_iterations):
+        self.cost, self.limits = cost, limits
+        self.deadline, self.tol = deadline, tol
+        self.max_iterations = max_iterations
+        self.iterations = 0
+        self.history = []
+
+    def _tick(self, value):
+        self.history.append({'iteration': self.iterations, 'cost': value})
+        self.iterations += 1
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            raise DeadlineReached
+
+    def solve(self, x):
+        """Minimise from a strictly feasible x; return x, J, ok, message."""
+        x, value, ok, message, inside = self._newton(x)
+        if inside is None:
+            return x, value, ok, message
+        return self._interior(inside)
+
+    def _newton(self, x):
+        """
+        Newton with Armijo backtracking while no limit binds.
+
+        Returns x, J, ok, message and, if a step would cross a limit, the last
+        strictly feasible iterate to hand to the interior point (else None).
+        """
+        terms = self.cost(x)
+        for _ in range(self.max_iterations):
+            value, grad = terms[0], terms[1]
+            self._tick(value)
+            step = _direction(terms, None, -grad)
+            if step is None or not np.isfinite(value):
+                return x, value, False, 'no descent direction', None
+            slope = float(grad @ step)
+            if -slope <= self.tol * max(value, 1e-300):
+                return x, value, True, 'converged', None
+            alpha = 1.0
+            while True:
+                trial = x + alpha * step
+                if not self.limits.strict(trial):
+                    return x, value, False, '', x
+                candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
+                if np.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
+                    break
+                alpha *= 0.5
+                if alpha < 1e-8:
+                    if -slope <= 1e3 * self.tol * value:   # at the quadrature's noise floor
+                        return x, value, True, 'converged', None
+                    return x, value, False, 'line search failed', None
+            x = trial
+            terms = candidate if candidate[1] is not None else self.cost(x)
+        return x, terms[0], False, 'iteration limit reached', None
+
+    def _interior(self, x):
+        """
+        Primal-dual barrier method for g(x) <= b from a strictly feasible x.
+
+        Newton on J - mu sum log s with the primal-dual weights lambda / s
+        (banded: each row touches neighbouring control points only), Armijo
+        on the barrier function, fraction to the boundary 0.995, and mu cut
+        superlinearly once the barrier problem is nearly solved.
+        """
+        lim = self.limits
+        m = len(lim)
+        terms = self.cost(x)
+        scale = max(terms[0], 1e-300) / m
+        mu_final = 1e-10 * scale
+        mu = 1e-3 * scale
+        s = lim.slack(x)
+        lam = mu / s
+        for _ in range(self.max_iterations):
+            value, grad = terms[0], terms[1]
+            self._tick(value)
+            lim.linearize(x)
+            sigma = lam / s
+            sigma_band = np.zeros_like(terms[2])
+            lim.add_weighted(sigma_band, sigma)
+            barrier_grad = grad + lim.transpose(mu / s)
+            step = _direction(terms, sigma_band, -barrier_grad)
+            if step is None or not np.isfinite(value):
+                return x, value, False, 'no descent direction'
+            ds = -lim.direction(step)
+            slope = float(barrier_grad @ step)
+            if -slope <= self.tol * value:
+                if mu <= mu_final:
+                    return x, value, True, 'converged'
+                mu = max(mu_final, min(0.1 * mu, (mu / scale) ** 1.5 * scale))
+                continue
+            shrink = ds < 0.0
+            alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
+            phi = value - mu * np.sum(np.log(s))
+            while True:
+                trial = x + alpha * step
+                s_trial = lim.slack(trial)
+                if np.all(s_trial > 0.0):
+                    candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
+                    merit = candidate[0] - mu * np.sum(np.log(s_trial))
+                    if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
+                        break
+                alpha *= 0.5
+                if alpha < 1e-10:
+                    if -slope <= 1e3 * self.tol * value and mu <= mu_final:
+                        return x, value, True, 'converged'
+                    return x, value, False, 'line search failed'
+            dlam = mu / s - lam - sigma * ds
+            neg = dlam < 0.0
+            alpha_d = min(1.0, 0.995 * np.min(-lam[neg] / dlam[neg])) if np.any(neg) else 1.0
+            lam = lam + alpha_d * dlam
+            x, s = trial, s_trial
+            terms = candidate if candidate[1] is not None else self.cost(x)
+            if -slope <= 10.0 * m * mu:
+                mu = max(mu_final, min(0.2 * mu, (mu / scale) ** 1.5 * scale))
+        return x, terms[0], False, 'iteration limit reached'
+
+
+def _joint_guess(path):
+    """Joint-space minimum-jerk control points (eq. 21's profile at the Greville abscissae)."""
+    problem = path.problem
+    s = minimum_jerk_profile(greville(path.segments, path.tf), problem.duration)[0]
+    return path.free_of(problem.start + np.outer(s, problem.goal - problem.start))
+
+
+def _cruise_guess(path):
+    """Equal velocity control points between the fixed ones: the slowest peak speed."""
+    problem = path.problem
+    steps = _cruise_steps(path)
+    cum = np.concatenate(([0.0], np.cumsum(steps)))
+    return path.free_of(problem.start + np.outer(cum / cum[-1], problem.goal - problem.start))
+
+
+def _cruise_steps(path):
+    """Return P_{i+1} - P_i per unit velocity control point, 0 where V_i is fixed at rest."""
+    d = np.diag(path.velocity_rows(), 1)
+    free = np.zeros(d.size, dtype=bool)
+    free[path.fixed - 1:path.count - path.fixed] = True
+    return np.where(free, 1.0 / d, 0.0)
+
+
+def _hand_guess(path):
+    """Control points on the minimum-jerk hand path (eq. 21); None off the workspace."""
+    try:
+        q = minimum_jerk_motion(path.problem, greville(path.segments, path.tf),
+                                with_torque=False)[0]
+    except UnreachableError:
+        return None
+    return path.free_of(q)
+
+
+def _park_guess(path):
+    """Move to the posture of least static torque inside the box, rest there, move on."""
+    problem = path.problem
+    lower, upper = _box(problem)
+    lower = np.where(np.isfinite(lower), lower, np.minimum(problem.start, problem.goal) - 1.0)
+    upper = np.where(np.isfinite(upper), upper, np.maximum(problem.start, problem.goal) + 1.0)
+    grid = np.stack(np.meshgrid(np.linspace(lower[0], upper[0], 15),
+                                np.linspace(lower[1], upper[1], 15), indexing='ij'), -1)
+    field = problem.muscles.static_field(grid.reshape(-1, 2))
+    park = grid.reshape(-1, 2)[np.argmin(field)]
+    tt = greville(path.segments)
+    a = minimum_jerk_profile(tt, PARK_SHARE)[0]
+    b = minimum_jerk_profile(tt - (1.0 - PARK_SHARE), PARK_SHARE)[0]
+    return path.free_of(problem.start + np.outer(a, park - problem.start)
+                        + np.outer(b, problem.goal - park))
+
+
+def _into_limits(limits, x, anchor):
+    """Pull x toward a strictly feasible anchor until it is strictly feasible, else None."""
+    for theta in (1.0, 0.75, 0.5, 0.25, 0.1):
+        trial = anchor + theta * (x - anchor)
+        if limits.strict(trial):
+            return trial
+    return None
+
+
+def _off_the_faces(path, x):
+    """Return x with its free control points moved a hair inside the box."""
+    lower, upper = _box(path.problem)
+    width = np.where(np.isfinite(upper - lower), upper - lower, 1.0)
+    p = path.full(x)
+    inner = slice(path.fixed, path.count - path.fixed)
+    p[inner] = np.clip(p[inner], lower + 1e-6 * width, upper - 1e-6 * width)
+    return path.free_of(p)
+
+
+def _too_fast(problem, j, bound):
+    vmax = problem.max_joint_velocity
+    return InfeasibleError(
+        f'the {JOINTS[j]} cannot move {math.degrees(abs(problem.goal[j] - problem.start[j])):.1f}'
+        f' deg in {problem.duration:g} s within its speed limit {math.degrees(vmax[j]):.0f} '
+        f'deg/s: the shortest feasible duration is {bound}')
+
+
+def _speed_segments(problem, segments):
+    """
+    Return enough segments for a path within the speed limit, or raise InfeasibleError.
+
+    A reach needs tf > |qf - q0| / vmax (the time-optimal bound); a spline at
+    rest at both ends covers at most vmax (tf - lost) with lost ~ h/5 per end.
+    """
+    vmax = problem.max_joint_velocity
+    if vmax is None:
+        return segments
+    need = np.abs(problem.goal - problem.start) / vmax
+    j = int(np.argmax(need))
+    if problem.duration <= need[j] * (1.0 + 1e-6):
+        raise _too_fast(problem, j, f'above {need[j]:.3f} s')
+    zero = problem.boundary_acceleration == 'zero'
+    while True:
+        path = QuinticPath(problem, segments, zero)
+        capacity = np.sum(_cruise_steps(path))                  # s: reach per unit speed
+        if np.all(need < capacity * (1.0 - 1e-6)) or segments >= MAX_SEGMENTS:
+            break
+        segments = min(MAX_SEGMENTS, 2 * segments)
+    if not np.all(need < capacity * (1.0 - 1e-6)):
+        shortest = problem.duration - capacity + need[j]
+        raise _too_fast(problem, j, f'about {shortest:.3f} s')
+    return segments
+
+
+class _Attempt:
+    """One resolution of a problem: path, cost, limits and its strictly feasible anchor."""
+
+    def __init__(self, problem, segments):
+        self.path = path = QuinticPath(problem, segments, problem.boundary_acceleration == 'zero')
+        self.cost = TorqueCost(path)
+        sets = [LinearLimits(path)]
+        if problem.hand_corridor > 0.0:
+            sets.append(CorridorLimits(path))
+        self.limits = _Limits(sets)
+        candidates = [_hand_guess(path)] if problem.hand_corridor > 0.0 else \
+            [_joint_guess(path), _cruise_guess(path)]
+        self.anchor = None
+        for guess in candidates:
+            if guess is not None:
+                for x in (guess, _off_the_faces(path, guess)):
+                    if self.limits.strict(x):
+                        self.anchor = x
+                        break
+            if self.anchor is not None:
+                break
+        if self.anchor is None:
+            why = ('the hand corridor: its straight line leaves the workspace or the range of '
+                   'motion' if problem.hand_corridor > 0.0 else
+                   'the range of motion, excursion and speed limits')
+            raise InfeasibleError(f'no path found within {why}')
+
+    def guesses(self, several):
+        """Return the strictly feasible initial guesses: the anchor, then the others."""
+        out = [self.anchor]
+        if several:
+            for guess in (_hand_guess(self.path), _park_guess(self.path)):
+                if guess is not None:
+                    guess = _into_limits(self.limits, guess, self.anchor)
+                    if guess is not None:
+                        out.append(guess)
+        return out
+
+
+def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadline=None):
+    """
+    Solve the minimum-torque reach to convergence in milliseconds.
+
+    Slow reaches with muscles try several initial guesses (the joint-space and
+    hand minimum-jerk paths, and a rest at the posture of least static torque)
+    at half the resolution, and refine the best. ``deadline`` is an absolute
+    time.perf_counter() value checked between iterations; past it the result
+    has converged=False and the message 'time limit reached'. Raises
+    InfeasibleError when the limits admit no path.
+    """
+    if problem.cost != 'torque':
+        raise ValueError(f"the fast solver optimises 'torque', not {problem.cost!r}")
+    started = time.perf_counter()
+    if segments is None:
+        segments = default_segments(problem)
+    segments = _speed_segments(problem, segments)
+    several = problem.muscles_active and problem.duration >= MULTISTART_DURATION
+    if several:
+        segments += segments % 2
+    fine = _Attempt(problem, segments)
+    solver = _Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
+    try:
+        start = fine.anchor
+        if several:
+            coarse = _Attempt(problem, segments // 2)
+            trial = _Solver(coarse.cost, coarse.limits, deadline, tol, max_iterations)
+            best = None
+            for guess in coarse.guesses(True):
+                x, value, ok, _ = trial.solve(guess)
+                if ok and (best is None or value < best[1]):
+                    best = (x, value)
+            solver.iterations, solver.history = trial.iterations, trial.history
+            if best is not None:
+                refined = refinement(coarse.path.segments, 2) @ coarse.path.full(best[0])
+                start = _into_limits(fine.limits, fine.path.free_of(refined), fine.anchor)
+                start = fine.anchor if start is None else start
+        x, value, ok, message = solver.solve(start)
+    except DeadlineReached:
+        x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
+    p = fine.path.full(x)
+
+    def evaluate(t):
+        return fine.path.evaluate(p, np.asarray(t, dtype=float))
+
+    return JointSolution(evaluate=evaluate, cost=value, iterations=solver.iterations,
+                         converged=bool(ok and np.isfinite(value)), message=message,
+                         history=solver.history, solve_time=time.perf_counter() - started)

@@ -1,0 +1,175 @@
+"""
+Clamped quintic B-spline joint paths with knots a fixed time apart.
+
+Segment k of N covers t in [k h, (k + 1) h], h = tf / N; on it each joint is
+q(x) = sum_a B_a(x) P_{k+a}, x = (t - k h) / h, a quintic in x, so the path
+is C^4 and every quantity of eq. (3) at a time depends on six control points
+per joint only: Hessians are banded. Rest at both ends fixes the first two
+and last two control points (three with zero end acceleration). By the
+convex-hull property the path lies between its control points' extremes,
+and its velocity between those of the velocity control points.
+"""
+
+import functools
+
+import numpy as np
+from numpy.polynomial import legendre
+from scipy.interpolate import BSpline
+from scipy.linalg import solve_banded
+
+DEGREE = 5
+WIDTH = DEGREE + 1          # control points acting on one segment
+LOCAL = 2 * WIDTH           # local variables: six control points x two joints
+BAND = LOCAL - 1            # upper bandwidth of the interleaved variables 2 i + j
+
+
+@functools.lru_cache(maxsize=64)
+def segment_polynomials(segments):
+    """
+    Return the power-basis coefficients of B_{k+a} on segment k: (N, 6 basis, 6 powers).
+
+    The knots are clamped and uniform on [0, 1] (in units of the duration).
+    """
+    knots = np.concatenate((np.zeros(DEGREE), np.linspace(0.0, 1.0, segments + 1),
+                            np.ones(DEGREE)))
+    local = (np.arange(WIDTH) + 0.5) / WIDTH
+    x = ((np.arange(segments)[:, None] + local) / segments).ravel()
+    design = BSpline.design_matrix(x, knots, DEGREE).toarray().reshape(segments, WIDTH, -1)
+    powers = np.vander(local, WIDTH, increasing=True)                 # (6 samples, 6 powers)
+    out = np.empty((segments, WIDTH, WIDTH))
+    for k in range(segments):
+        values = design[k][:, k:k + WIDTH]                             # (samples, basis)
+        out[k] = np.linalg.solve(powers, values).T
+    out.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def gauss(n):
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def _power_rows(x, order):
+    """Return d^order/dx^order of (1, x, ..., x^5) at x: (n, 6)."""
+    x = np.asarray(x, dtype=float)
+    out = np.zeros(x.shape + (WIDTH,))
+    for p in range(order, WIDTH):
+        factor = 1.0
+        for i in range(order):
+            factor *= p - i
+        out[..., p] = factor * x ** (p - order)
+    return out
+
+
+class QuinticPath:
+    """The joint paths of one problem: N segments, control points P (N + 5, 2)."""
+
+    def __init__(self, problem, segments, zero_acceleration=False):
+        self.problem = problem
+        self.segments = int(segments)
+        self.tf = problem.duration
+        self.h = self.tf / self.segments
+        self.count = self.segments + DEGREE
+        self.fixed = 3 if zero_acceleration else 2
+        self.coef = segment_polynomials(self.segments)
+        self._local = np.arange(WIDTH)
+
+    @property
+    def free(self):
+        """Return the number of free control points per joint."""
+        return self.count - 2 * self.fixed
+
+    def full(self, x):
+        """Return all control points (N + 5, 2) from the free ones x (flat, interleaved)."""
+        p = np.empty((self.count, 2))
+        p[:self.fixed] = self.problem.start
+        p[self.count - self.fixed:] = self.problem.goal
+        p[self.fixed:self.count - self.fixed] = np.reshape(x, (-1, 2))
+        return p
+
+    def free_of(self, p):
+        """Return the free control points of a full set, flat."""
+        return np.array(p[self.fixed:self.count - self.fixed]).ravel()
+
+    def locate(self, t):
+        """Return segment index and local coordinate x in [0, 1] of times t, s."""
+        u = np.clip(np.asarray(t, dtype=float) / self.h, 0.0, self.segments)
+        seg = np.minimum(u.astype(int), self.segments - 1)
+        return seg, u - seg
+
+    def basis(self, seg, x, orders=3):
+        """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
+        c = self.coef[seg]
+        return [np.einsum('np,nap->na', _power_rows(x, m), c) * self.h ** -m
+                for m in range(orders)]
+
+    def local_points(self, p, seg):
+        """Return the six control points acting on each sample: (n, 6, 2)."""
+        return p[seg[:, None] + self._local]
+
+    def values(self, p, seg, basis):
+        """Return q and its time derivatives at samples: list of (n, 2)."""
+        loc = self.local_points(p, seg)
+        return [np.einsum('na,naj->nj', b, loc) for b in basis]
+
+    def evaluate(self, p, t, orders=3):
+        """Return q, qd, qdd (orders of them) at times t for control points p."""
+        seg, x = self.locate(np.atleast_1d(t))
+        return tuple(self.values(p, seg, self.basis(seg, x, orders)))
+
+    def velocity_rows(self):
+        """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
+        return velocity_matrix(self.segments, self.tf)
+
+
+def knots(segments, duration=1.0):
+    """Return the clamped uniform knot vector on [0, duration]."""
+    return np.concatenate((np.zeros(DEGREE), np.linspace(0.0, duration, segments + 1),
+                           np.full(DEGREE, duration)))
+
+
+def greville(segments, duration=1.0):
+    """Return the Greville abscissae (knot averages) of the N + 5 control points."""
+    t = knots(segments, duration)
+    i = np.arange(segments + DEGREE)
+    return np.mean([t[i + k] for k in range(1, DEGREE + 1)], axis=0)
+
+
+@functools.lru_cache(maxsize=32)
+def refinement(segments, split):
+    """
+    Return A with the control points of the same spline on split x N segments = A P.
+
+    Knot insertion: the finer control polygon is a convex combination of the
+    coarse one and lies closer to the curve (O(h^2)), so bounds on it are
+    exact sufficient conditions that are split^2 times less conservative.
+    """
+    fine = segments * split
+    x = greville(fine)
+    coarse_at = BSpline.design_matrix(x, knots(segments), DEGREE).toarray()
+    fine_at = BSpline.design_matrix(x, knots(fine), DEGREE).todia()
+    band = np.zeros((2 * DEGREE + 1, fine + DEGREE))
+    for offset, diagonal in zip(fine_at.offsets, fine_at.data):
+        band[DEGREE - offset] = diagonal
+    out = solve_banded((DEGREE, DEGREE), band, coarse_at)
+    out[np.abs(out) < 1e-13] = 0.0
+    out.setflags(write=False)
+    return out
+
+
+def velocity_matrix(segments, duration):
+    """
+    Return D with the velocity spline's control points V = D P, (N + 4, N + 5), 1/s.
+
+    V_i = 5 (P_{i+1} - P_i) / (t_{i+6} - t_{i+1}) for the clamped knots.
+    """
+    t = knots(segments, duration)
+    count = segments + DEGREE
+    i = np.arange(count - 1)
+    scale = DEGREE / (t[i + DEGREE + 1] - t[i + 1])
+    d = np.zeros((count - 1, count))
+    d[i, i] = -scale
+    d[i, i + 1] = scale
+    return d

@@ -1,0 +1,190 @@
+"""The spline solver's limits: range, speed, excursion, corridor, end accelerations, deadline."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from rehab_traj_planner import plan_reach, PlanningError
+from rehab_traj_planner.model.dynamics import forward_dynamics
+from rehab_traj_planner.model.kinematics import forward_kinematics
+from rehab_traj_planner.model.muscles import PAPER_F0
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
+from rehab_traj_planner.model.postures import POSTURES
+from rehab_traj_planner.solvers.fast import default_segments, InfeasibleError, solve_fast
+from rehab_traj_planner.solvers.problem import ReachProblem
+from scipy.integrate import solve_ivp
+
+ROM_SLACK = 1e-9   # rad: the convex hull holds the path inside exactly, up to round-off
+
+
+def problem_for(patient, start, goal, duration, **limits):
+    return ReachProblem(np.asarray(start, float), np.asarray(goal, float), duration,
+                        patient.arm, patient.muscles, patient.rom_lower, patient.rom_upper,
+                        max_joint_velocity=patient.max_joint_velocity, **limits)
+
+
+def random_patient(rng):
+    enabled = [bool(v) for v in rng.random(6) < 0.5]
+    return patient_from_parameters({
+        'muscles.enabled': enabled,
+        'muscles.l0_scale': [float(v) for v in rng.uniform(0.8, 1.1, 6)],
+        'muscles.f0': [float(f * s) for f, s in zip(PAPER_F0, rng.uniform(0.5, 2.0, 6))]})
+
+
+def random_posture(rng, patient):
+    q = rng.uniform(patient.rom_lower, patient.rom_upper)
+    on_edge = rng.random(2) < 0.25                 # some exactly on the boundary
+    edge = np.where(rng.random(2) < 0.5, patient.rom_lower, patient.rom_upper)
+    return np.where(on_edge, edge, q)
+
+
+def dense(solution, duration, rate=1000.0):
+    t = np.linspace(0.0, duration, int(rate * duration) + 2)
+    return (t,) + tuple(solution.evaluate(t))
+
+
+def assert_within_limits(problem, solution):
+    t, q, qd, _ = dense(solution, problem.duration)
+    assert np.all(q >= problem.rom_lower - ROM_SLACK)
+    assert np.all(q <= problem.rom_upper + ROM_SLACK)
+    if problem.max_joint_velocity is not None:
+        assert np.all(np.abs(qd) <= problem.max_joint_velocity * (1.0 + 1e-9))
+    if problem.max_excursion > 0.0:
+        low = np.minimum(problem.start, problem.goal) - problem.max_excursion
+        high = np.maximum(problem.start, problem.goal) + problem.max_excursion
+        assert np.all(q >= low - ROM_SLACK) and np.all(q <= high + ROM_SLACK)
+    return t, q, qd
+
+
+def test_random_feasible_requests_converge_inside_every_limit():
+    rng = np.random.default_rng(20261215)
+    for case in range(24):
+        patient = (NORMAL, FLEXOR_TIGHTNESS, random_patient(rng))[case % 3]
+        start, goal = random_posture(rng, patient), random_posture(rng, patient)
+        if np.allclose(start, goal):
+            continue
+        fastest = np.max(np.abs(goal - start) / patient.max_joint_velocity)
+        duration = max(fastest * rng.uniform(1.05, 2.0),
+                       float(np.exp(rng.uniform(np.log(0.1), np.log(4.0)))))
+        excursion = math.radians(rng.choice([0.0, 10.0, 30.0]))
+        problem = problem_for(patient, start, goal, duration, max_excursion=excursion)
+        solution = solve_fast(problem)
+        assert solution.converged, (case, solution.message)
+        t, q, _ = assert_within_limits(problem, solution)
+        assert np.allclose(q[0], start, atol=1e-12) and np.allclose(q[-1], goal, atol=1e-12)
+
+
+def test_a_request_no_path_can_do_in_time_names_the_shortest_duration():
+    start, goal = np.radians([-20.0, 0.0]), np.radians([120.0, 135.0])
+    problem = problem_for(NORMAL, start, goal, 0.3)
+    # 140 deg at 360 deg/s takes at least 0.389 s whatever the path.
+    with pytest.raises(InfeasibleError, match='shoulder .* shortest feasible duration is '
+                                              'above 0.389 s'):
+        solve_fast(problem)
+
+
+def test_a_reach_just_slower_than_the_speed_limit_allows_is_planned_at_that_limit():
+    start, goal = np.radians([-20.0, 0.0]), np.radians([120.0, 135.0])
+    problem = problem_for(NORMAL, start, goal, 0.45)
+    free = solve_fast(ReachProblem(start, goal, 0.45, NORMAL.arm))
+    assert np.abs(dense(free, 0.45)[2]).max() > NORMAL.max_joint_velocity[0]
+    solution = solve_fast(problem)
+    assert solution.converged
+    _, _, qd = assert_within_limits(problem, solution)
+    assert np.abs(qd).max() > 0.99 * NORMAL.max_joint_velocity[0]
+    assert solution.cost > free.cost
+
+
+def test_the_six_second_tightness_detour_and_its_excursion_limit():
+    start, goal = np.radians([-7.55, 94.44]), np.radians([10.61, 38.23])
+    plan = plan_reach(start, goal, 6.0, patient=FLEXOR_TIGHTNESS)
+    assert plan.converged
+    # The free optimum parks the shoulder at full flexion, where the tight flexors go slack.
+    assert plan.q[:, 0].max() == pytest.approx(FLEXOR_TIGHTNESS.rom_upper[0], abs=1e-6)
+    limit = math.radians(30.0)
+    problem = problem_for(FLEXOR_TIGHTNESS, start, goal, 6.0, max_excursion=limit)
+    bounded = solve_fast(problem)
+    assert bounded.converged
+    _, q, _ = assert_within_limits(problem, bounded)
+    assert q[:, 0].max() <= max(start[0], goal[0]) + limit + ROM_SLACK
+    assert bounded.cost > plan.cost
+
+
+def test_the_slowest_tightness_reach_converges():
+    plan = plan_reach(POSTURES['S1'], POSTURES['T3'], 20.0, patient=FLEXOR_TIGHTNESS)
+    assert plan.converged and np.isfinite(plan.cost)
+
+
+def test_a_plan_with_active_limits_agrees_with_double_resolution():
+    start, goal = np.radians([-7.55, 94.44]), np.radians([10.61, 38.23])
+    problem = problem_for(FLEXOR_TIGHTNESS, start, goal, 3.0)
+    default = solve_fast(problem)
+    fine = solve_fast(problem, segments=2 * default_segments(problem))
+    assert default.converged and fine.converged
+    t, q, _, _ = dense(default, 3.0)
+    assert q[:, 0].max() > FLEXOR_TIGHTNESS.rom_upper[0] - 1e-6     # the range binds
+    assert default.cost == pytest.approx(fine.cost, rel=1e-5)
+
+
+def test_reintegrating_a_constrained_plan_reaches_the_goal():
+    start, goal = np.radians([-7.55, 94.44]), np.radians([10.61, 38.23])
+    problem = problem_for(FLEXOR_TIGHTNESS, start, goal, 3.0)
+    solution = solve_fast(problem)
+
+    def rhs(t, x):
+        q, qd, qdd = solution.evaluate(np.array([t]))
+        tau = problem.torque(q, qd, qdd)[0]
+        return np.concatenate((x[2:], forward_dynamics(problem.arm, x[:2], x[2:], tau,
+                                                       problem.muscles)))
+    sol = solve_ivp(rhs, (0.0, 3.0), np.concatenate((start, [0.0, 0.0])), method='DOP853',
+                    rtol=1e-11, atol=1e-12)
+    assert np.degrees(np.abs(sol.y[:2, -1] - goal)).max() < 1e-4
+
+
+@pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS], ids=lambda p: p.name)
+def test_zero_boundary_acceleration_starts_and_ends_without_a_torque_step(patient):
+    start, goal = np.array(POSTURES['S3']), np.array(POSTURES['T1'])
+    free = solve_fast(problem_for(patient, start, goal, 0.66))
+    zero = solve_fast(problem_for(patient, start, goal, 0.66, boundary_acceleration='zero'))
+    assert free.converged and zero.converged
+    _, qd, qdd = zero.evaluate(np.array([0.0, 0.66]))
+    assert np.abs(qdd).max() < 1e-9 and np.abs(qd).max() < 1e-12
+    assert np.abs(free.evaluate(np.array([0.0]))[2]).max() > 1.0    # rad/s^2: free ends jump
+    assert zero.cost > free.cost
+
+
+def test_the_hand_stays_in_its_corridor():
+    start, goal = np.array(POSTURES['S1']), np.array(POSTURES['T1'])
+    free = solve_fast(problem_for(NORMAL, start, goal, 0.72))
+    problem = problem_for(NORMAL, start, goal, 0.72, hand_corridor=0.01)
+    solution = solve_fast(problem)
+    assert solution.converged
+    hand0, hand1 = forward_kinematics(NORMAL.arm, np.stack((start, goal)))
+    normal = np.array([hand0[1] - hand1[1], hand1[0] - hand0[0]]) / np.linalg.norm(hand1 - hand0)
+
+    def offset(sol):
+        return np.abs((forward_kinematics(NORMAL.arm, dense(sol, 0.72)[1]) - hand0) @ normal)
+    assert offset(free).max() > 0.02
+    assert offset(solution).max() <= 0.01 + 1e-4
+    assert solution.cost > free.cost
+
+
+def test_a_corridor_whose_line_the_elbow_cannot_follow_is_refused():
+    problem = problem_for(NORMAL, POSTURES['S1'], POSTURES['T3'], 0.9, hand_corridor=0.01)
+    with pytest.raises(InfeasibleError, match='hand corridor'):
+        solve_fast(problem)
+
+
+def test_a_passed_deadline_stops_the_solver():
+    problem = problem_for(FLEXOR_TIGHTNESS, POSTURES['S1'], POSTURES['T3'], 0.9)
+    solution = solve_fast(problem, deadline=time.perf_counter())
+    assert not solution.converged and solution.message == 'time limit reached'
+
+
+def test_plan_reach_refuses_for_speed_only_when_no_path_can_do_it():
+    slow = patient_from_parameters({'max_joint_velocity': [1.0, 1.0]})
+    plan = plan_reach(POSTURES['S1'], POSTURES['T3'], 2.0, patient=slow)
+    assert np.abs(plan.evaluate(np.linspace(0.0, 2.0, 2001))[1]).max() <= 1.0 + 1e-9
+    with pytest.raises(PlanningError, match='speed limit'):
+        plan_reach(POSTURES['S1'], POSTURES['T3'], 1.8, patient=slow)
