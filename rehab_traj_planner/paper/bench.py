@@ -1,13 +1,17 @@
 """
-Benchmark (``make bench``): solver speed and accuracy on the paper's 18 reaches.
+Benchmark (``make bench``): solver speed and accuracy on the paper's 18 reaches and a sweep.
 
 Prints, per reach and arm, J and iterations of both solvers, the fast solver's
-median time, its cost error against a high-resolution solution and the goal
-error of re-integrating the dynamics under the plan's torque; then the ROS
-service round-trip. Targets are checked and reported, not asserted in tests.
+and plan_reach's median times, the cost error against a double-resolution
+solution and the goal error of re-integrating the dynamics under the plan's
+torque; then a random sweep of the planning domain (issue 10: starts and goals
+anywhere in the range, 0.05-20 s, any muscle profile) by profile and duration
+band; then the ROS service round-trip. Targets are checked and reported, not
+asserted in tests.
 """
 
 import argparse
+import math
 import statistics
 import sys
 import time
@@ -15,15 +19,19 @@ import time
 import numpy as np
 
 from rehab_traj_planner.model.dynamics import forward_dynamics
-from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.muscles import N_MUSCLES, PAPER_F0
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.planning import plan_reach
+from rehab_traj_planner.planning import plan_reach, PlanningError
 from rehab_traj_planner.solvers.fast import default_segments, solve_fast
 from rehab_traj_planner.solvers.problem import ReachProblem
 from scipy.integrate import solve_ivp
 
-TARGET_MEDIAN_MS = {'normal': 1.5, 'flexor_tightness': 5.0}
+TARGET_MEDIAN_MS = {'normal': 1.2, 'flexor_tightness': 2.5}   # plan_reach, all checks
 TARGET_MAX_MS = 20.0
+SWEEP_TARGETS_MS = (5.0, 30.0, 100.0)   # plan_reach p50, p99, slowest over the sweep
+SWEEP_BANDS = ((0.05, 0.5), (0.5, 2.0), (2.0, 8.0), (8.0, 20.0))   # s
+TIME_LIMIT = 0.25   # s, a planning time limit the node might set
 
 
 def _problem(patient, reach):
@@ -62,7 +70,7 @@ def run_solvers(repeats, with_gradient):
     if with_gradient:
         from rehab_traj_planner.solvers.gradient import solve_gradient
         gradient = solve_gradient
-    print(f'{"arm":<17}{"reach":<7}{"J fast":>10}{"it":>4}{"ms":>7}{"rel.err":>9}'
+    print(f'{"arm":<17}{"reach":<7}{"J fast":>12}{"it":>4}{"ms":>7}{"plan":>7}{"rel.err":>9}'
           f'{"goal err":>10}{"J gradient":>12}{"it":>5}{"s":>7}{"dJ rel":>9}{"ratio":>8}')
     for patient in (NORMAL, FLEXOR_TIGHTNESS):
         times = []
@@ -70,16 +78,19 @@ def run_solvers(repeats, with_gradient):
             problem = _problem(patient, reach)
             fast = solve_fast(problem)
             seconds = _median_time(lambda: solve_fast(problem), repeats)
-            times.append(seconds)
+            start, goal = (POSTURES[name] for name in reach)
+            plan_s = _median_time(lambda: plan_reach(start, goal, problem.duration, patient),
+                                  repeats)
+            times.append(plan_s)
             fine = solve_fast(problem, segments=2 * default_segments(problem))
             rel = abs(fast.cost - fine.cost) / fine.cost
             goal = _goal_error_deg(patient, reach)
             row = {'arm': patient.name, 'reach': '-'.join(reach), 'cost': fast.cost,
                    'iterations': fast.iterations, 'ms': seconds * 1e3, 'rel_error': rel,
-                   'goal_error_deg': goal, 'converged': fast.converged}
-            ok &= fast.converged and rel <= 1e-5 and goal <= 1e-4 and seconds * 1e3 <= 20.0
-            text = (f'{patient.name:<17}{row["reach"]:<7}{fast.cost:10.5f}{fast.iterations:4d}'
-                    f'{seconds * 1e3:7.2f}{rel:9.1e}{goal:10.1e}')
+                   'goal_error_deg': goal, 'converged': fast.converged, 'plan_ms': plan_s * 1e3}
+            ok &= fast.converged and rel <= 1e-5 and goal <= 1e-4 and plan_s * 1e3 <= 20.0
+            text = (f'{patient.name:<17}{row["reach"]:<7}{fast.cost:12.7f}{fast.iterations:4d}'
+                    f'{seconds * 1e3:7.2f}{plan_s * 1e3:7.2f}{rel:9.1e}{goal:10.1e}')
             if gradient is not None:
                 began = time.perf_counter()
                 slow = gradient(problem)
@@ -98,10 +109,114 @@ def run_solvers(repeats, with_gradient):
         target = TARGET_MEDIAN_MS[patient.name]
         met = median_ms <= target and worst_ms <= TARGET_MAX_MS
         ok &= met
-        print(f'{patient.name}: fast median {median_ms:.2f} ms (target {target} ms), '
+        print(f'{patient.name}: plan_reach median {median_ms:.2f} ms (target {target} ms), '
               f'slowest {worst_ms:.2f} ms (target {TARGET_MAX_MS} ms): '
               f'{"met" if met else "MISSED"}', flush=True)
     return rows, ok
+
+
+def _sweep_profile(kind, rng):
+    """Return the patient of one sweep case: a shipped profile or random muscles."""
+    if kind != 'random':
+        return {'normal': NORMAL, 'flexor_tightness': FLEXOR_TIGHTNESS}[kind]
+    enabled = [bool(v) for v in rng.random(N_MUSCLES) < 0.5]
+    if not any(enabled):
+        enabled[int(rng.integers(N_MUSCLES))] = True
+    return patient_from_parameters({
+        'patient_name': 'random',
+        'muscles.enabled': enabled,
+        'muscles.l0_scale': [float(v) for v in rng.uniform(0.8, 1.1, N_MUSCLES)],
+        'muscles.f0': [float(f * k) for f, k in zip(PAPER_F0, rng.uniform(0.5, 2.0, N_MUSCLES))]})
+
+
+def _sweep_posture(rng, patient):
+    """Return a posture inside the range, each joint on its boundary one time in five."""
+    q = rng.uniform(patient.rom_lower, patient.rom_upper)
+    edge = np.where(rng.random(2) < 0.5, patient.rom_lower, patient.rom_upper)
+    return np.where(rng.random(2) < 0.2, edge, q)
+
+
+def sweep_cases(seed, count):
+    """Draw the sweep's requests: (profile kind, patient, start, goal, duration)."""
+    rng = np.random.default_rng(seed)
+    kinds = ('normal', 'flexor_tightness', 'random')
+    cases = []
+    for i in range(count):
+        kind = kinds[i % 3]
+        patient = _sweep_profile(kind, rng)
+        start = _sweep_posture(rng, patient)
+        goal = _sweep_posture(rng, patient)
+        while np.allclose(start, goal, atol=1e-6):
+            goal = _sweep_posture(rng, patient)
+        # Log-uniform in 0.05-20 s: half the cases are slower than 1 s.
+        duration = float(np.exp(rng.uniform(np.log(0.05), np.log(20.0))))
+        cases.append((kind, patient, start, goal, duration))
+    return cases
+
+
+def _percentile(values, p):
+    return float(np.percentile(values, p)) if values else math.nan
+
+
+def run_sweep(seed, count):
+    """Plan every sweep request with plan_reach at 100 Hz; print the table; return targets met."""
+    rows = []
+    for kind, patient, start, goal, duration in sweep_cases(seed, count):
+        began = time.perf_counter()
+        try:
+            plan = plan_reach(start, goal, duration, patient)
+            outcome, message = 'ok', ''
+        except PlanningError as err:
+            plan, outcome, message = None, 'refused', str(err)
+        seconds = time.perf_counter() - began
+        fastest = float(np.max(np.abs(goal - start) / patient.max_joint_velocity))
+        gap = math.nan
+        if plan is not None:
+            problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
+                                   patient.rom_lower, patient.rom_upper,
+                                   max_joint_velocity=patient.max_joint_velocity)
+            fine = solve_fast(problem, segments=2 * default_segments(problem))
+            gap = abs(plan.cost - fine.cost) / fine.cost if fine.converged else math.inf
+        # Refusing is right only if no path can do it: faster than the time-optimal bound.
+        infeasible = duration <= fastest * (1.0 + 1e-6)
+        rows.append({'kind': kind, 'duration': duration, 'ms': seconds * 1e3,
+                     'outcome': outcome, 'infeasible': infeasible, 'gap': gap,
+                     'message': message})
+        if outcome != 'ok' and not infeasible:
+            print(f'  DEFECT: feasible request refused: {kind} {np.degrees(start).round(2)} -> '
+                  f'{np.degrees(goal).round(2)} deg, {duration:.3f} s: {message}', flush=True)
+    print(f'random sweep, seed {seed}, {count} requests (plan_reach at 100 Hz, all checks):')
+    print(f'{"profile":<17}{"duration s":<12}{"feasible":>9}{"converged":>10}{"refused":>8}'
+          f'{"p50 ms":>8}{"p99 ms":>8}{"slowest":>9}{"gap J":>9}{">0.25 s":>8}')
+    for kind in ('normal', 'flexor_tightness', 'random'):
+        for low, high in SWEEP_BANDS:
+            band = [r for r in rows if r['kind'] == kind and low <= r['duration'] < high]
+            _print_band(kind, f'{low:g}-{high:g}', band)
+    _print_band('all', '0.05-20', rows)
+    ms = [r['ms'] for r in rows if r['outcome'] == 'ok']
+    defects = sum(r['outcome'] != 'ok' and not r['infeasible'] for r in rows)
+    worst_gap = max((r['gap'] for r in rows if r['outcome'] == 'ok'), default=0.0)
+    p50, p99, slowest = _percentile(ms, 50), _percentile(ms, 99), max(ms, default=math.nan)
+    met = (defects == 0 and worst_gap <= 1e-5 and p50 <= SWEEP_TARGETS_MS[0]
+           and p99 <= SWEEP_TARGETS_MS[1] and slowest <= SWEEP_TARGETS_MS[2])
+    print(f'sweep: {defects} feasible requests not planned, worst gap {worst_gap:.1e} '
+          f'(target 1e-5), p50 {p50:.1f} ms, p99 {p99:.1f} ms, slowest {slowest:.1f} ms '
+          f'(targets {SWEEP_TARGETS_MS[0]:g}/{SWEEP_TARGETS_MS[1]:g}/{SWEEP_TARGETS_MS[2]:g} ms): '
+          f'{"met" if met else "MISSED"}', flush=True)
+    return rows, met
+
+
+def _print_band(kind, label, band):
+    if not band:
+        return
+    done = [r for r in band if r['outcome'] == 'ok']
+    ms = [r['ms'] for r in done]
+    feasible = sum(not r['infeasible'] for r in band)
+    gap = max((r['gap'] for r in done), default=math.nan)
+    late = sum(r['ms'] > TIME_LIMIT * 1e3 for r in band)
+    print(f'{kind:<17}{label:<12}{feasible:>9}{len(done):>10}{len(band) - len(done):>8}'
+          f'{_percentile(ms, 50):8.1f}{_percentile(ms, 99):8.1f}{max(ms, default=math.nan):9.1f}'
+          f'{gap:9.1e}{late:>8}', flush=True)
 
 
 def main(argv=None):
@@ -110,8 +225,13 @@ def main(argv=None):
     parser.add_argument('--repeats', type=int, default=31, help='timed solves per reach')
     parser.add_argument('--no-gradient', action='store_true', help='skip the slow solver')
     parser.add_argument('--no-ros', action='store_true', help='skip the ROS round-trip')
+    parser.add_argument('--seed', type=int, default=10, help='seed of the random sweep')
+    parser.add_argument('--cases', type=int, default=150, help='requests in the random sweep')
+    parser.add_argument('--no-sweep', action='store_true', help='skip the random sweep')
     args = parser.parse_args(argv)
     _, ok = run_solvers(args.repeats, not args.no_gradient)
+    if not args.no_sweep:
+        ok &= run_sweep(args.seed, args.cases)[1]
     if not args.no_ros:
         from rehab_traj_planner.ros import bench as bench_ros
         ok &= bool(bench_ros.main([]) in (0, None))

@@ -12,6 +12,7 @@ hull: range of motion, excursion, speed) or nonlinear rows at check points
 systems stay banded.
 """
 
+import functools
 import math
 import time
 
@@ -24,7 +25,7 @@ from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motio
     minimum_jerk_profile
 from rehab_traj_planner.solvers.spline import BAND, gauss, greville, LOCAL, QuinticPath, \
     refinement, velocity_matrix, WIDTH
-from scipy.linalg import cho_solve_banded, cholesky_banded
+from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 SEGMENT_TIME = 0.05       # s between knots
 MIN_SEGMENTS = 16
@@ -83,11 +84,11 @@ def _lift(basis):
 class _Blocks:
     """Quadrature nodes in blocks of NODES, one block per segment or per piece of one."""
 
-    def __init__(self, path, seg, x, w):
+    def __init__(self, path, seg, x, w, basis=None):
         self.seg = seg                                            # (b,)
         self.node_seg = np.repeat(seg, NODES)
         self.w = w                                                # (b * NODES,)
-        self.basis = path.basis(self.node_seg, x, 3)
+        self.basis = path.basis(self.node_seg, x, 3) if basis is None else basis
         self.lift = _lift(self.basis)
 
 
@@ -99,14 +100,15 @@ class _Nodes:
         n = path.segments
         self.xg, self.wg = gauss(NODES)
         seg = np.arange(n)
-        self.whole = _Blocks(path, seg, np.tile(self.xg, n), np.tile(self.wg, n) * path.h)
+        self.whole = _Blocks(path, seg, None, np.tile(self.wg, n) * path.h,
+                             path.basis_everywhere(tuple(self.xg)))
         muscles = path.problem.muscles
         self.active = path.problem.muscles_active
         if self.active:
             self.rows = muscles.crossing_coefficients()          # (k, 3)
-            xs = np.linspace(0.0, 1.0, CROSSING_SAMPLES)
+            xs = tuple(np.linspace(0.0, 1.0, CROSSING_SAMPLES))
             self.sample_seg = np.repeat(seg, CROSSING_SAMPLES)
-            self.sample_basis = path.basis(self.sample_seg, np.tile(xs, n), 1)[0]
+            self.sample_basis = path.basis_everywhere(xs, 1)[0]
 
     def crossings(self, p):
         """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
@@ -289,24 +291,29 @@ class _Rows:
                             minlength=band.size).reshape(band.shape)
 
 
-def _local_rows(matrix, const, bound, joint, size):
+@functools.lru_cache(maxsize=64)
+def _polygon_rows(segments, fixed):
     """
-    Turn dense rows (R, free points of one joint) with matrix p + const <= bound into _Rows.
+    Return the refined position and (unit-duration) velocity polygons as local rows.
 
-    Rows without a free entry are constant and dropped (they hold by construction).
+    For each: cols (R, 6) and coefs (R, 6) on one joint's free control points,
+    and ends (R, 2), the weights of the fixed start and goal points. Rows of
+    fixed points only are constant (rest, or the end postures) and dropped.
     """
-    nonzero = matrix != 0.0
-    keep = np.any(nonzero, axis=1)
-    matrix, const, bound, nonzero = matrix[keep], const[keep], bound[keep], nonzero[keep]
-    first = np.argmax(nonzero, axis=1)
-    width = WIDTH
-    first = np.minimum(first, max(matrix.shape[1] - width, 0))
-    cols = np.minimum(first[:, None] + np.arange(width), matrix.shape[1] - 1)
-    coefs = np.take_along_axis(matrix, cols, axis=1)
-    coefs[:, 1:] *= cols[:, 1:] != cols[:, :-1]
-    out = _Rows()
-    out.cols, out.coefs, out.size = 2 * cols + joint, coefs, size
-    out.bounds = bound - const
+    count = segments + 5
+    refine = refinement(segments, REFINE)                         # fine P = A P
+    out = []
+    for matrix in (refine, velocity_matrix(segments * REFINE, 1.0) @ refine):
+        free = matrix[:, fixed:count - fixed]
+        keep = np.any(free != 0.0, axis=1)
+        free, matrix = free[keep], matrix[keep]
+        first = np.minimum(np.argmax(free != 0.0, axis=1), max(free.shape[1] - WIDTH, 0))
+        cols = np.minimum(first[:, None] + np.arange(WIDTH), free.shape[1] - 1)
+        coefs = np.take_along_axis(free, cols, axis=1)
+        coefs[:, 1:] *= cols[:, 1:] != cols[:, :-1]
+        ends = np.column_stack((matrix[:, :fixed].sum(axis=1),
+                                matrix[:, count - fixed:].sum(axis=1)))
+        out.append((cols, coefs, ends))
     return out
 
 
@@ -322,37 +329,26 @@ class LinearLimits(_Rows):
 
     def __init__(self, path):
         problem = path.problem
-        f, count = path.fixed, path.count
-        free = slice(f, count - f)
         self.size = 2 * path.free
-        refine = refinement(path.segments, REFINE)                 # fine P = A P
-        velocity = velocity_matrix(path.segments * REFINE, problem.duration) @ refine
         lower, upper = _box(problem)
-        ends = np.stack((problem.start, problem.goal))
-        parts = []
+        vmax = problem.max_joint_velocity
+        position, velocity = _polygon_rows(path.segments, path.fixed)
+        cols, coefs, bounds = [], [], []
         for j in range(2):
-            fixed_p = np.zeros(count)
-            fixed_p[:f], fixed_p[count - f:] = ends[0, j], ends[1, j]
-            for matrix, low, high in ((refine, lower[j], upper[j]),
-                                      (velocity, *self._speed(problem, j))):
-                const = matrix @ fixed_p
+            speed = np.inf if vmax is None else vmax[j]
+            ends = np.array([problem.start[j], problem.goal[j]])
+            for (c, g, e), scale, low, high in ((position, 1.0, lower[j], upper[j]),
+                                                (velocity, 1.0 / problem.duration, -speed,
+                                                 speed)):
+                const = scale * (e @ ends)
                 for bound, sign in ((high, 1.0), (low, -1.0)):
                     if np.isfinite(bound):
-                        parts.append(_local_rows(sign * matrix[:, free], sign * const,
-                                                 np.full(matrix.shape[0], sign * bound), j,
-                                                 self.size))
-        parts = [part for part in parts if len(part)]
-        self.cols = np.concatenate([part.cols for part in parts]) if parts else \
-            np.zeros((0, WIDTH), dtype=int)
-        self.coefs = np.concatenate([part.coefs for part in parts]) if parts else \
-            np.zeros((0, WIDTH))
-        self.bounds = np.concatenate([part.bounds for part in parts]) if parts else np.zeros(0)
-
-    @staticmethod
-    def _speed(problem, joint):
-        vmax = problem.max_joint_velocity
-        limit = np.inf if vmax is None else vmax[joint]
-        return -limit, limit
+                        cols.append(2 * c + j)
+                        coefs.append(sign * scale * g)
+                        bounds.append(sign * (bound - const))
+        self.cols = np.concatenate(cols) if cols else np.zeros((0, WIDTH), dtype=int)
+        self.coefs = np.concatenate(coefs) if cols else np.zeros((0, WIDTH))
+        self.bounds = np.concatenate(bounds) if cols else np.zeros(0)
 
     def slack(self, x):
         """Return b - G x."""
@@ -447,13 +443,12 @@ def _box(problem):
 
 
 def _solve_band(band, rhs):
-    """Return the solution of a banded SPD system, or None if not positive definite."""
-    try:
-        factor = cholesky_banded(band, lower=False, check_finite=False)
-    except np.linalg.LinAlgError:
+    """Return the solution of a banded SPD system (LAPACK pbtrf/pbtrs), or None if not PD."""
+    factor, info = dpbtrf(band, lower=0)
+    if info != 0:
         return None
-    step = cho_solve_banded((factor, False), rhs, check_finite=False)
-    return step if np.all(np.isfinite(step)) else None
+    step, info = dpbtrs(factor, rhs, lower=0)
+    return step if info == 0 and np.all(np.isfinite(step)) else None
 
 
 def _direction(cost_terms, sigma_band, rhs):
@@ -781,9 +776,10 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     except DeadlineReached:
         x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
     p = fine.path.full(x)
+    polynomials = fine.path.polynomials(p)
 
     def evaluate(t):
-        return fine.path.evaluate(p, np.asarray(t, dtype=float))
+        return fine.path.evaluate(p, np.asarray(t, dtype=float), polynomials=polynomials)
 
     return JointSolution(evaluate=evaluate, cost=value, iterations=solver.iterations,
                          converged=bool(ok and np.isfinite(value)), message=message,

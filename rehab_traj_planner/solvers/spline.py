@@ -63,6 +63,24 @@ def _power_rows(x, order):
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def unit_basis(segments, x, orders):
+    """
+    Return d^m B/dx^m at local x (a tuple) on every segment, for m < orders.
+
+    A list over m of (N * len(x), 6) arrays, segment-major; divide by h^m for
+    time derivatives.
+    """
+    x = np.asarray(x, dtype=float)
+    seg = np.repeat(np.arange(segments), x.size)
+    c = segment_polynomials(segments)[seg]
+    out = [(c @ _power_rows(np.tile(x, segments), m)[:, :, None])[:, :, 0]
+           for m in range(orders)]
+    for b in out:
+        b.setflags(write=False)
+    return out
+
+
 class QuinticPath:
     """The joint paths of one problem: N segments, control points P (N + 5, 2)."""
 
@@ -93,6 +111,10 @@ class QuinticPath:
         """Return the free control points of a full set, flat."""
         return np.array(p[self.fixed:self.count - self.fixed]).ravel()
 
+    def basis_everywhere(self, x, orders=3):
+        """Return the time-derivative basis at local x (a tuple) on every segment."""
+        return [b * self.h ** -m for m, b in enumerate(unit_basis(self.segments, x, orders))]
+
     def locate(self, t):
         """Return segment index and local coordinate x in [0, 1] of times t, s."""
         u = np.clip(np.asarray(t, dtype=float) / self.h, 0.0, self.segments)
@@ -101,8 +123,8 @@ class QuinticPath:
 
     def basis(self, seg, x, orders=3):
         """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
-        c = self.coef[seg]
-        return [np.einsum('np,nap->na', _power_rows(x, m), c) * self.h ** -m
+        c = self.coef[seg]                                          # (n, 6 basis, 6 powers)
+        return [(c @ _power_rows(x, m)[:, :, None])[:, :, 0] * self.h ** -m
                 for m in range(orders)]
 
     def local_points(self, p, seg):
@@ -114,10 +136,26 @@ class QuinticPath:
         loc = self.local_points(p, seg)
         return [np.einsum('na,naj->nj', b, loc) for b in basis]
 
-    def evaluate(self, p, t, orders=3):
-        """Return q, qd, qdd (orders of them) at times t for control points p."""
+    def polynomials(self, p):
+        """Return each segment's power-basis coefficients of q in x: (N, 6 powers, 2)."""
+        loc = self.local_points(p, np.arange(self.segments))      # (N, 6 points, 2)
+        return np.swapaxes(self.coef, 1, 2) @ loc
+
+    def evaluate(self, p, t, orders=3, polynomials=None):
+        """Return q, qd, qdd (orders of them) at times t, by Horner's rule per segment."""
         seg, x = self.locate(np.atleast_1d(t))
-        return tuple(self.values(p, seg, self.basis(seg, x, orders)))
+        c = self.polynomials(p) if polynomials is None else polynomials
+        c = c[seg]                                                  # (n, 6, 2)
+        out = []
+        for m in range(orders):
+            value = c[:, WIDTH - 1 - m]
+            for k in range(WIDTH - 2 - m, -1, -1):
+                value = value * x[:, None] + c[:, k]
+            out.append(value * self.h ** -m)
+            # Differentiate: coefficient k of the derivative is (k + 1) c_{k+1}.
+            c = np.concatenate((c[:, 1:] * np.arange(1, c.shape[1])[None, :, None],
+                                np.zeros_like(c[:, :1])), axis=1)
+        return tuple(out)
 
     def velocity_rows(self):
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
