@@ -37,7 +37,8 @@ TIME_LIMIT = 0.25   # s, a planning time limit the node might set
 def _problem(patient, reach):
     start, goal = reach
     return ReachProblem(POSTURES[start], POSTURES[goal], TABLE5_DURATIONS[reach], patient.arm,
-                        patient.muscles, patient.rom_lower, patient.rom_upper)
+                        patient.muscles, patient.rom_lower, patient.rom_upper,
+                        max_joint_velocity=patient.max_joint_velocity)
 
 
 def _median_time(func, repeats):
@@ -175,13 +176,17 @@ def run_sweep(seed, count):
             problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
                                    patient.rom_lower, patient.rom_upper,
                                    max_joint_velocity=patient.max_joint_velocity)
-            fine = solve_fast(problem, segments=2 * default_segments(problem))
+            fine = solve_fast(problem, segments=2 * default_segments(problem),
+                              initial=plan)
             gap = abs(plan.cost - fine.cost) / fine.cost if fine.converged else math.inf
         # Refusing is right only if no path can do it: faster than the time-optimal bound.
         infeasible = duration <= fastest * (1.0 + 1e-6)
         rows.append({'kind': kind, 'duration': duration, 'ms': seconds * 1e3,
                      'outcome': outcome, 'infeasible': infeasible, 'gap': gap,
                      'message': message})
+        if outcome == 'ok' and not gap <= 1e-5:
+            print(f'  gap {gap:.1e}: {kind} {np.degrees(start).round(2)} -> '
+                  f'{np.degrees(goal).round(2)} deg, {duration:.3f} s', flush=True)
         if outcome != 'ok' and not infeasible:
             print(f'  DEFECT: feasible request refused: {kind} {np.degrees(start).round(2)} -> '
                   f'{np.degrees(goal).round(2)} deg, {duration:.3f} s: {message}', flush=True)

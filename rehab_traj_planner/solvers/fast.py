@@ -24,7 +24,7 @@ from rehab_traj_planner.model.muscles import passive_force
 from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
     minimum_jerk_profile
 from rehab_traj_planner.solvers.spline import BAND, gauss, greville, LOCAL, QuinticPath, \
-    refinement, velocity_matrix, WIDTH
+    interpolate, refinement, velocity_matrix, WIDTH
 from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 SEGMENT_TIME = 0.05       # s between knots
@@ -35,6 +35,8 @@ REFINE = 4                # sub-knots per segment of the polygons that carry the
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
+COARSENING = 4            # ... ranked on a knot vector this many times coarser
+COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 TIME_LIMIT_MESSAGE = 'time limit reached'
 JOINTS = ('shoulder', 'elbow')
@@ -568,11 +570,13 @@ class _Solver:
             shrink = ds < 0.0
             alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
             phi = value - mu * np.sum(np.log(s))
+            first = True
             while True:
                 trial = x + alpha * step
                 s_trial = lim.slack(trial)
                 if np.all(s_trial > 0.0):
-                    candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
+                    candidate = self.cost(trial, 2 if first else 0)
+                    first = False
                     merit = candidate[0] - mu * np.sum(np.log(s_trial))
                     if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
                         break
@@ -644,7 +648,7 @@ def _park_guess(path):
 
 def _into_limits(limits, x, anchor):
     """Pull x toward a strictly feasible anchor until it is strictly feasible, else None."""
-    for theta in (1.0, 0.75, 0.5, 0.25, 0.1):
+    for theta in (1.0, 1.0 - 1e-6, 0.999, 0.99, 0.9, 0.75, 0.5, 0.25, 0.1):
         trial = anchor + theta * (x - anchor)
         if limits.strict(trial):
             return trial
@@ -735,16 +739,19 @@ class _Attempt:
         return out
 
 
-def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadline=None):
+def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadline=None,
+               initial=None):
     """
     Solve the minimum-torque reach to convergence in milliseconds.
 
     Slow reaches with muscles try several initial guesses (the joint-space and
     hand minimum-jerk paths, and a rest at the posture of least static torque)
-    at half the resolution, and refine the best. ``deadline`` is an absolute
+    on a coarser knot vector, and refine the best. ``deadline`` is an absolute
     time.perf_counter() value checked between iterations; past it the result
-    has converged=False and the message 'time limit reached'. Raises
-    InfeasibleError when the limits admit no path.
+    has converged=False and the message 'time limit reached'. ``initial``
+    (a JointSolution of the same problem) replaces the initial guesses, e.g.
+    to converge a plan at a finer resolution. Raises InfeasibleError when the
+    limits admit no path.
     """
     if problem.cost != 'torque':
         raise ValueError(f"the fast solver optimises 'torque', not {problem.cost!r}")
@@ -752,25 +759,35 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     if segments is None:
         segments = default_segments(problem)
     segments = _speed_segments(problem, segments)
-    several = problem.muscles_active and problem.duration >= MULTISTART_DURATION
-    if several:
-        segments += segments % 2
+    several = (initial is None and problem.muscles_active
+               and problem.duration >= MULTISTART_DURATION)
+    ratio = min(COARSENING, segments // MIN_SEGMENTS) if several else 1
+    if ratio > 1:
+        segments = ratio * math.ceil(segments / ratio)
     fine = _Attempt(problem, segments)
     solver = _Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
     try:
         start = fine.anchor
+        if initial is not None:
+            q = initial.evaluate(greville(segments, problem.duration))[0]
+            start = _into_limits(fine.limits, fine.path.free_of(
+                interpolate(segments, problem.duration, q)), fine.anchor)
+            start = fine.anchor if start is None else start
         if several:
-            coarse = _Attempt(problem, segments // 2)
-            trial = _Solver(coarse.cost, coarse.limits, deadline, tol, max_iterations)
+            # Rank the guesses on a coarser nested knot vector, refine the best exactly.
+            coarse = _Attempt(problem, segments // ratio) if ratio > 1 else fine
+            trial = _Solver(coarse.cost, coarse.limits, deadline, tol, COARSE_ITERATIONS)
             best = None
             for guess in coarse.guesses(True):
-                x, value, ok, _ = trial.solve(guess)
-                if ok and (best is None or value < best[1]):
+                x, value, _, _ = trial.solve(guess)
+                if np.isfinite(value) and (best is None or value < best[1]):
                     best = (x, value)
             solver.iterations, solver.history = trial.iterations, trial.history
             if best is not None:
-                refined = refinement(coarse.path.segments, 2) @ coarse.path.full(best[0])
-                start = _into_limits(fine.limits, fine.path.free_of(refined), fine.anchor)
+                p = coarse.path.full(best[0])
+                if ratio > 1:
+                    p = refinement(coarse.path.segments, ratio) @ p
+                start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
                 start = fine.anchor if start is None else start
         x, value, ok, message = solver.solve(start)
     except DeadlineReached:

@@ -186,12 +186,7 @@ def refinement(segments, split):
     """
     fine = segments * split
     x = greville(fine)
-    coarse_at = BSpline.design_matrix(x, knots(segments), DEGREE).toarray()
-    fine_at = BSpline.design_matrix(x, knots(fine), DEGREE).todia()
-    band = np.zeros((2 * DEGREE + 1, fine + DEGREE))
-    for offset, diagonal in zip(fine_at.offsets, fine_at.data):
-        band[DEGREE - offset] = diagonal
-    out = solve_banded((DEGREE, DEGREE), band, coarse_at)
+    out = interpolate(fine, 1.0, BSpline.design_matrix(x, knots(segments), DEGREE).toarray())
     out[np.abs(out) < 1e-13] = 0.0
     out.setflags(write=False)
     return out
@@ -211,3 +206,17 @@ def velocity_matrix(segments, duration):
     d[i, i] = -scale
     d[i, i + 1] = scale
     return d
+
+
+def interpolate(segments, duration, values):
+    """
+    Return the control points (N + 5, k) of the spline through values at the Greville points.
+
+    Exact for any spline of a coarser nested knot vector (it lies in this space).
+    """
+    x = greville(segments, duration)
+    at = BSpline.design_matrix(x, knots(segments, duration), DEGREE).todia()
+    band = np.zeros((2 * DEGREE + 1, segments + DEGREE))
+    for offset, diagonal in zip(at.offsets, at.data):
+        band[DEGREE - offset] = diagonal
+    return solve_banded((DEGREE, DEGREE), band, values)
