@@ -23,8 +23,8 @@ from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian, Un
 from rehab_traj_planner.model.muscles import passive_force
 from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
     minimum_jerk_profile
-from rehab_traj_planner.solvers.spline import BAND, gauss, greville, LOCAL, QuinticPath, \
-    interpolate, refinement, velocity_matrix, WIDTH
+from rehab_traj_planner.solvers.spline import BAND, gauss, greville, interpolate, LOCAL, \
+    QuinticPath, refinement, split, uniform, velocity_matrix, WIDTH
 from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 SEGMENT_TIME = 0.05       # s between knots
@@ -37,6 +37,8 @@ CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossing
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
 COARSENING = 4            # ... ranked on a knot vector this many times coarser
 COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
+LOCAL_SPLIT = 4           # segments around l = l0 crossings and limit junctions: cut in 4
+REFINE_PASSES = 3         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 TIME_LIMIT_MESSAGE = 'time limit reached'
 JOINTS = ('shoulder', 'elbow')
@@ -102,7 +104,7 @@ class _Nodes:
         n = path.segments
         self.xg, self.wg = gauss(NODES)
         seg = np.arange(n)
-        self.whole = _Blocks(path, seg, None, np.tile(self.wg, n) * path.h,
+        self.whole = _Blocks(path, seg, None, (path.h[:, None] * self.wg).ravel(),
                              path.basis_everywhere(tuple(self.xg)))
         muscles = path.problem.muscles
         self.active = path.problem.muscles_active
@@ -166,7 +168,7 @@ class _Nodes:
                     continue
                 segs.append(k)
                 xs.append(lo + (hi - lo) * self.xg)
-                ws.append((hi - lo) * path.h * self.wg)
+                ws.append((hi - lo) * path.h[k] * self.wg)
         pieces = _Blocks(path, np.array(segs), np.concatenate(xs), np.concatenate(ws))
         return [whole, pieces], cross
 
@@ -294,7 +296,7 @@ class _Rows:
 
 
 @functools.lru_cache(maxsize=64)
-def _polygon_rows(segments, fixed):
+def _polygon_rows(breaks, fixed):
     """
     Return the refined position and (unit-duration) velocity polygons as local rows.
 
@@ -302,10 +304,11 @@ def _polygon_rows(segments, fixed):
     and ends (R, 2), the weights of the fixed start and goal points. Rows of
     fixed points only are constant (rest, or the end postures) and dropped.
     """
-    count = segments + 5
-    refine = refinement(segments, REFINE)                         # fine P = A P
+    count = len(breaks) - 1 + 5
+    refine = refinement(breaks, REFINE)                           # fine P = A P
+    fine = split(breaks, range(len(breaks) - 1), REFINE)
     out = []
-    for matrix in (refine, velocity_matrix(segments * REFINE, 1.0) @ refine):
+    for matrix in (refine, velocity_matrix(fine, 1.0) @ refine):
         free = matrix[:, fixed:count - fixed]
         keep = np.any(free != 0.0, axis=1)
         free, matrix = free[keep], matrix[keep]
@@ -334,7 +337,7 @@ class LinearLimits(_Rows):
         self.size = 2 * path.free
         lower, upper = _box(problem)
         vmax = problem.max_joint_velocity
-        position, velocity = _polygon_rows(path.segments, path.fixed)
+        position, velocity = _polygon_rows(path.breaks, path.fixed)
         cols, coefs, bounds = [], [], []
         for j in range(2):
             speed = np.inf if vmax is None else vmax[j]
@@ -351,6 +354,8 @@ class LinearLimits(_Rows):
         self.cols = np.concatenate(cols) if cols else np.zeros((0, WIDTH), dtype=int)
         self.coefs = np.concatenate(coefs) if cols else np.zeros((0, WIDTH))
         self.bounds = np.concatenate(bounds) if cols else np.zeros(0)
+        # The segment a row's control points centre on (for refining where limits bind).
+        self.segment = np.clip(self.cols[:, 0] // 2 + path.fixed - 2, 0, path.segments - 1)
 
     def slack(self, x):
         """Return b - G x."""
@@ -380,6 +385,7 @@ class CorridorLimits(_Rows):
         self._inside = (local >= 0) & (local < self.size)
         self.cols = np.tile(np.clip(local, 0, self.size - 1), (2, 1))
         self.coefs = np.zeros(self.cols.shape)
+        self.segment = np.tile(self.seg, 2)
 
     def _distance(self, x):
         p = self.path.full(x)
@@ -433,6 +439,13 @@ class _Limits:
         for part, v in zip(self.sets, self._split(sigma)):
             part.add_weighted(band, v)
 
+    def binding(self, x, segments, tol=1e-6):
+        """Return a bool per segment: some row there has slack below tol (it binds)."""
+        out = np.zeros(segments, dtype=bool)
+        for part in self.sets:
+            out[part.segment[part.slack(x) < tol]] = True
+        return out
+
 
 def _box(problem):
     """Return per-joint lower and upper bounds: the range of motion and the excursion limit."""
@@ -484,6 +497,7 @@ class _Solver:
         self.max_iterations = max_iterations
         self.iterations = 0
         self.history = []
+        self.mu_start = 1e-3       # initial barrier weight, relative to J / rows
 
     def _tick(self, value):
         self.history.append({'iteration': self.iterations, 'cost': value})
@@ -494,9 +508,10 @@ class _Solver:
     def solve(self, x):
         """Minimise from a strictly feasible x; return x, J, ok, message."""
         x, value, ok, message, inside = self._newton(x)
-        if inside is None:
-            return x, value, ok, message
-        return self._interior(inside)
+        if inside is not None:
+            x, value, ok, message = self._interior(inside)
+        self.last = (value, ok)
+        return x, value, ok, message
 
     def _newton(self, x):
         """
@@ -546,7 +561,7 @@ class _Solver:
         terms = self.cost(x)
         scale = max(terms[0], 1e-300) / m
         mu_final = 1e-10 * scale
-        mu = 1e-3 * scale
+        mu = max(self.mu_start * scale, mu_final)
         s = lim.slack(x)
         lam = mu / s
         for _ in range(self.max_iterations):
@@ -599,7 +614,7 @@ class _Solver:
 def _joint_guess(path):
     """Joint-space minimum-jerk control points (eq. 21's profile at the Greville abscissae)."""
     problem = path.problem
-    s = minimum_jerk_profile(greville(path.segments, path.tf), problem.duration)[0]
+    s = minimum_jerk_profile(greville(path.breaks, path.tf), problem.duration)[0]
     return path.free_of(problem.start + np.outer(s, problem.goal - problem.start))
 
 
@@ -622,7 +637,7 @@ def _cruise_steps(path):
 def _hand_guess(path):
     """Control points on the minimum-jerk hand path (eq. 21); None off the workspace."""
     try:
-        q = minimum_jerk_motion(path.problem, greville(path.segments, path.tf),
+        q = minimum_jerk_motion(path.problem, greville(path.breaks, path.tf),
                                 with_torque=False)[0]
     except UnreachableError:
         return None
@@ -639,7 +654,7 @@ def _park_guess(path):
                                 np.linspace(lower[1], upper[1], 15), indexing='ij'), -1)
     field = problem.muscles.static_field(grid.reshape(-1, 2))
     park = grid.reshape(-1, 2)[np.argmin(field)]
-    tt = greville(path.segments)
+    tt = greville(path.breaks)
     a = minimum_jerk_profile(tt, PARK_SHARE)[0]
     b = minimum_jerk_profile(tt - (1.0 - PARK_SHARE), PARK_SHARE)[0]
     return path.free_of(problem.start + np.outer(a, park - problem.start)
@@ -689,7 +704,7 @@ def _speed_segments(problem, segments):
         raise _too_fast(problem, j, f'above {need[j]:.3f} s')
     zero = problem.boundary_acceleration == 'zero'
     while True:
-        path = QuinticPath(problem, segments, zero)
+        path = QuinticPath(problem, uniform(segments), zero)
         capacity = np.sum(_cruise_steps(path))                  # s: reach per unit speed
         if np.all(need < capacity * (1.0 - 1e-6)) or segments >= MAX_SEGMENTS:
             break
@@ -703,8 +718,8 @@ def _speed_segments(problem, segments):
 class _Attempt:
     """One resolution of a problem: path, cost, limits and its strictly feasible anchor."""
 
-    def __init__(self, problem, segments):
-        self.path = path = QuinticPath(problem, segments, problem.boundary_acceleration == 'zero')
+    def __init__(self, problem, breaks):
+        self.path = path = QuinticPath(problem, breaks, problem.boundary_acceleration == 'zero')
         self.cost = TorqueCost(path)
         sets = [LinearLimits(path)]
         if problem.hand_corridor > 0.0:
@@ -739,6 +754,45 @@ class _Attempt:
         return out
 
 
+def _warm_start(attempt, evaluate):
+    """Return the control points of a motion on this attempt's knots, strictly inside."""
+    path = attempt.path
+    q = evaluate(greville(path.breaks, path.tf))[0]
+    x = path.free_of(interpolate(path.breaks, path.tf, q))
+    start = _into_limits(attempt.limits, x, attempt.anchor)
+    return attempt.anchor if start is None else start
+
+
+def _refine(attempt, x, solver):
+    """
+    Cut the segments around l = l0 crossings and limit junctions into LOCAL_SPLIT; re-solve.
+
+    Where a muscle crosses l0 the optimum's third derivative jumps, and where a
+    limit starts or stops binding the path's smoothness drops too; a C4 spline
+    with uniform knots resolves these only at about h^2. The current spline is
+    exactly representable on the new knots (a warm start).
+    """
+    path = attempt.path
+    p = path.full(x)
+    binding = attempt.limits.binding(x, path.segments)
+    junction = binding != np.roll(binding, 1)
+    junction[0] = False
+    junction |= np.roll(junction, -1)
+    seg = np.concatenate((attempt.cost.quadrature.crossings(p)[0], np.flatnonzero(junction)))
+    seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
+    coarse = path.h > 1.01 * path.h.min()                  # not cut yet
+    if path.h.max() < 1.01 * path.h.min():
+        coarse[:] = True
+    around = set(seg[coarse[seg]].tolist())
+    if not around:
+        return attempt, x, solver.last[0], True, 'converged'
+    refined = _Attempt(path.problem, split(path.breaks, around, LOCAL_SPLIT))
+    start = _warm_start(refined, lambda t: path.evaluate(p, t, 1))
+    solver.cost, solver.limits, solver.mu_start = refined.cost, refined.limits, 1e-4
+    x, value, ok, message = solver.solve(start)
+    return refined, x, value, ok, message
+
+
 def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadline=None,
                initial=None):
     """
@@ -764,18 +818,15 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     ratio = min(COARSENING, segments // MIN_SEGMENTS) if several else 1
     if ratio > 1:
         segments = ratio * math.ceil(segments / ratio)
-    fine = _Attempt(problem, segments)
+    fine = _Attempt(problem, uniform(segments))
     solver = _Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
     try:
         start = fine.anchor
         if initial is not None:
-            q = initial.evaluate(greville(segments, problem.duration))[0]
-            start = _into_limits(fine.limits, fine.path.free_of(
-                interpolate(segments, problem.duration, q)), fine.anchor)
-            start = fine.anchor if start is None else start
+            start = _warm_start(fine, initial.evaluate)
         if several:
             # Rank the guesses on a coarser nested knot vector, refine the best exactly.
-            coarse = _Attempt(problem, segments // ratio) if ratio > 1 else fine
+            coarse = _Attempt(problem, uniform(segments // ratio)) if ratio > 1 else fine
             trial = _Solver(coarse.cost, coarse.limits, deadline, tol, COARSE_ITERATIONS)
             best = None
             for guess in coarse.guesses(True):
@@ -786,10 +837,17 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
             if best is not None:
                 p = coarse.path.full(best[0])
                 if ratio > 1:
-                    p = refinement(coarse.path.segments, ratio) @ p
+                    p = refinement(coarse.path.breaks, ratio) @ p
                 start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
                 start = fine.anchor if start is None else start
         x, value, ok, message = solver.solve(start)
+        for _ in range(REFINE_PASSES):
+            if not ok:
+                break
+            before = fine
+            fine, x, value, ok, message = _refine(fine, x, solver)
+            if fine is before:
+                break
     except DeadlineReached:
         x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
     p = fine.path.full(x)

@@ -1,8 +1,9 @@
 """
-Clamped quintic B-spline joint paths with knots a fixed time apart.
+Clamped quintic B-spline joint paths on a knot vector (uniform, or locally refined).
 
-Segment k of N covers t in [k h, (k + 1) h], h = tf / N; on it each joint is
-q(x) = sum_a B_a(x) P_{k+a}, x = (t - k h) / h, a quintic in x, so the path
+The knots are the segment breaks, given in units of the duration as a tuple
+0 = b_0 < ... < b_N = 1. Segment k covers t in [t_k, t_k + h_k]; on it each
+joint is q(x) = sum_a B_a(x) P_{k+a}, x = (t - t_k) / h_k, a quintic in x, so the path
 is C^4 and every quantity of eq. (3) at a time depends on six control points
 per joint only: Hessians are banded. Rest at both ends fixes the first two
 and last two control points (three with zero end acceleration). By the
@@ -24,17 +25,30 @@ BAND = LOCAL - 1            # upper bandwidth of the interleaved variables 2 i +
 
 
 @functools.lru_cache(maxsize=64)
-def segment_polynomials(segments):
-    """
-    Return the power-basis coefficients of B_{k+a} on segment k: (N, 6 basis, 6 powers).
+def uniform(segments):
+    """Return the breaks of N equal segments."""
+    return tuple(float(v) for v in np.linspace(0.0, 1.0, int(segments) + 1))
 
-    The knots are clamped and uniform on [0, 1] (in units of the duration).
-    """
-    knots = np.concatenate((np.zeros(DEGREE), np.linspace(0.0, 1.0, segments + 1),
-                            np.ones(DEGREE)))
+
+def split(breaks, which, parts):
+    """Return the breaks with each segment in ``which`` cut into ``parts`` equal ones."""
+    b = np.asarray(breaks)
+    out = [b[:1]]
+    for k in range(b.size - 1):
+        n = parts if k in which else 1
+        out.append(np.linspace(b[k], b[k + 1], n + 1)[1:])
+    return tuple(float(v) for v in np.concatenate(out))
+
+
+@functools.lru_cache(maxsize=64)
+def segment_polynomials(breaks):
+    """Return the power-basis coefficients of B_{k+a} on segment k: (N, 6 basis, 6 powers)."""
+    segments = len(breaks) - 1
+    b = np.asarray(breaks)
     local = (np.arange(WIDTH) + 0.5) / WIDTH
-    x = ((np.arange(segments)[:, None] + local) / segments).ravel()
-    design = BSpline.design_matrix(x, knots, DEGREE).toarray().reshape(segments, WIDTH, -1)
+    x = (b[:-1, None] + np.diff(b)[:, None] * local).ravel()
+    design = BSpline.design_matrix(x, knots(breaks), DEGREE).toarray()
+    design = design.reshape(segments, WIDTH, -1)
     powers = np.vander(local, WIDTH, increasing=True)                 # (6 samples, 6 powers)
     out = np.empty((segments, WIDTH, WIDTH))
     for k in range(segments):
@@ -64,7 +78,7 @@ def _power_rows(x, order):
 
 
 @functools.lru_cache(maxsize=64)
-def unit_basis(segments, x, orders):
+def unit_basis(breaks, x, orders):
     """
     Return d^m B/dx^m at local x (a tuple) on every segment, for m < orders.
 
@@ -72,8 +86,9 @@ def unit_basis(segments, x, orders):
     time derivatives.
     """
     x = np.asarray(x, dtype=float)
+    segments = len(breaks) - 1
     seg = np.repeat(np.arange(segments), x.size)
-    c = segment_polynomials(segments)[seg]
+    c = segment_polynomials(breaks)[seg]
     out = [(c @ _power_rows(np.tile(x, segments), m)[:, :, None])[:, :, 0]
            for m in range(orders)]
     for b in out:
@@ -84,14 +99,16 @@ def unit_basis(segments, x, orders):
 class QuinticPath:
     """The joint paths of one problem: N segments, control points P (N + 5, 2)."""
 
-    def __init__(self, problem, segments, zero_acceleration=False):
+    def __init__(self, problem, breaks, zero_acceleration=False):
         self.problem = problem
-        self.segments = int(segments)
+        self.breaks = breaks
+        self.segments = len(breaks) - 1
         self.tf = problem.duration
-        self.h = self.tf / self.segments
+        self.starts = self.tf * np.asarray(breaks)
+        self.h = np.diff(self.starts)                               # segment lengths, s
         self.count = self.segments + DEGREE
         self.fixed = 3 if zero_acceleration else 2
-        self.coef = segment_polynomials(self.segments)
+        self.coef = segment_polynomials(breaks)
         self._local = np.arange(WIDTH)
 
     @property
@@ -113,18 +130,20 @@ class QuinticPath:
 
     def basis_everywhere(self, x, orders=3):
         """Return the time-derivative basis at local x (a tuple) on every segment."""
-        return [b * self.h ** -m for m, b in enumerate(unit_basis(self.segments, x, orders))]
+        h = np.repeat(self.h, len(x))[:, None]
+        return [b * h ** -m for m, b in enumerate(unit_basis(self.breaks, x, orders))]
 
     def locate(self, t):
         """Return segment index and local coordinate x in [0, 1] of times t, s."""
-        u = np.clip(np.asarray(t, dtype=float) / self.h, 0.0, self.segments)
-        seg = np.minimum(u.astype(int), self.segments - 1)
-        return seg, u - seg
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.tf)
+        seg = np.clip(np.searchsorted(self.starts, t, side='right') - 1, 0, self.segments - 1)
+        return seg, np.clip((t - self.starts[seg]) / self.h[seg], 0.0, 1.0)
 
     def basis(self, seg, x, orders=3):
         """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
         c = self.coef[seg]                                          # (n, 6 basis, 6 powers)
-        return [(c @ _power_rows(x, m)[:, :, None])[:, :, 0] * self.h ** -m
+        h = self.h[seg][:, None]
+        return [(c @ _power_rows(x, m)[:, :, None])[:, :, 0] * h ** -m
                 for m in range(orders)]
 
     def local_points(self, p, seg):
@@ -151,7 +170,7 @@ class QuinticPath:
             value = c[:, WIDTH - 1 - m]
             for k in range(WIDTH - 2 - m, -1, -1):
                 value = value * x[:, None] + c[:, k]
-            out.append(value * self.h ** -m)
+            out.append(value * self.h[seg][:, None] ** -m)
             # Differentiate: coefficient k of the derivative is (k + 1) c_{k+1}.
             c = np.concatenate((c[:, 1:] * np.arange(1, c.shape[1])[None, :, None],
                                 np.zeros_like(c[:, :1])), axis=1)
@@ -159,47 +178,47 @@ class QuinticPath:
 
     def velocity_rows(self):
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
-        return velocity_matrix(self.segments, self.tf)
+        return velocity_matrix(self.breaks, self.tf)
 
 
-def knots(segments, duration=1.0):
-    """Return the clamped uniform knot vector on [0, duration]."""
-    return np.concatenate((np.zeros(DEGREE), np.linspace(0.0, duration, segments + 1),
-                           np.full(DEGREE, duration)))
+def knots(breaks, duration=1.0):
+    """Return the clamped knot vector on [0, duration]."""
+    b = duration * np.asarray(breaks)
+    return np.concatenate((np.zeros(DEGREE), b, np.full(DEGREE, b[-1])))
 
 
-def greville(segments, duration=1.0):
+def greville(breaks, duration=1.0):
     """Return the Greville abscissae (knot averages) of the N + 5 control points."""
-    t = knots(segments, duration)
-    i = np.arange(segments + DEGREE)
+    t = knots(breaks, duration)
+    i = np.arange(len(breaks) - 1 + DEGREE)
     return np.mean([t[i + k] for k in range(1, DEGREE + 1)], axis=0)
 
 
 @functools.lru_cache(maxsize=32)
-def refinement(segments, split):
+def refinement(breaks, parts):
     """
-    Return A with the control points of the same spline on split x N segments = A P.
+    Return A with the control points of the same spline, each segment cut in ``parts``, = A P.
 
     Knot insertion: the finer control polygon is a convex combination of the
     coarse one and lies closer to the curve (O(h^2)), so bounds on it are
-    exact sufficient conditions that are split^2 times less conservative.
+    exact sufficient conditions that are parts^2 times less conservative.
     """
-    fine = segments * split
-    x = greville(fine)
-    out = interpolate(fine, 1.0, BSpline.design_matrix(x, knots(segments), DEGREE).toarray())
+    fine = split(breaks, range(len(breaks) - 1), parts)
+    x = np.clip(greville(fine), 0.0, 1.0)
+    out = interpolate(fine, 1.0, BSpline.design_matrix(x, knots(breaks), DEGREE).toarray())
     out[np.abs(out) < 1e-13] = 0.0
     out.setflags(write=False)
     return out
 
 
-def velocity_matrix(segments, duration):
+def velocity_matrix(breaks, duration):
     """
     Return D with the velocity spline's control points V = D P, (N + 4, N + 5), 1/s.
 
     V_i = 5 (P_{i+1} - P_i) / (t_{i+6} - t_{i+1}) for the clamped knots.
     """
-    t = knots(segments, duration)
-    count = segments + DEGREE
+    t = knots(breaks, duration)
+    count = len(breaks) - 1 + DEGREE
     i = np.arange(count - 1)
     scale = DEGREE / (t[i + DEGREE + 1] - t[i + 1])
     d = np.zeros((count - 1, count))
@@ -208,14 +227,16 @@ def velocity_matrix(segments, duration):
     return d
 
 
-def interpolate(segments, duration, values):
+def interpolate(breaks, duration, values):
     """
     Return the control points (N + 5, k) of the spline through values at the Greville points.
 
-    Exact for any spline of a coarser nested knot vector (it lies in this space).
+    Exact for any spline on a coarser nested knot vector (it lies in this space).
     """
-    x = greville(segments, duration)
-    at = BSpline.design_matrix(x, knots(segments, duration), DEGREE).todia()
+    segments = len(breaks) - 1
+    t = knots(breaks, duration)
+    x = np.clip(greville(breaks, duration), t[0], t[-1])
+    at = BSpline.design_matrix(x, t, DEGREE).todia()
     band = np.zeros((2 * DEGREE + 1, segments + DEGREE))
     for offset, diagonal in zip(at.offsets, at.data):
         band[DEGREE - offset] = diagonal

@@ -222,10 +222,11 @@ def test_torque_change_converges_on_tight_reaches(reach):
 @pytest.mark.parametrize('scale', [1.0, 3.0])
 def test_newton_derivatives_match_finite_differences_across_kinks(scale):
     from rehab_traj_planner.solvers import fast
+    from rehab_traj_planner.solvers.spline import uniform
     base = problem_of('S1', 'T2', FLEXOR_TIGHTNESS)
     problem = ReachProblem(base.start, base.goal, base.duration * scale, base.arm,
                            base.muscles, base.rom_lower, base.rom_upper)
-    attempt = fast._Attempt(problem, 6)
+    attempt = fast._Attempt(problem, uniform(6))
     x = attempt.anchor
     cost = attempt.cost
     assert cost.quadrature.crossings(attempt.path.full(x))[0].size > 0
