@@ -31,14 +31,14 @@ SEGMENT_TIME = 0.05       # s between knots
 MIN_SEGMENTS = 16
 MAX_SEGMENTS = 400
 NODES = 6                 # Gauss nodes per segment (or per piece between crossings)
-REFINE = 4                # sub-knots per segment of the polygons that carry the limits
+REFINE = 1                # sub-knots per segment of the polygons that carry the limits
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
 COARSENING = 4            # ... ranked on a knot vector this many times coarser
 COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
-LOCAL_SPLIT = 4           # segments around l = l0 crossings and limit junctions: cut in 4
-REFINE_PASSES = 3         # ... re-detected after each re-solve, this many times at most
+LOCAL_SPLIT = 4           # segments around limit junctions, l0 crossings (slow): cut in 4
+REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 TIME_LIMIT_MESSAGE = 'time limit reached'
 JOINTS = ('shoulder', 'elbow')
@@ -355,7 +355,7 @@ class LinearLimits(_Rows):
         self.coefs = np.concatenate(coefs) if cols else np.zeros((0, WIDTH))
         self.bounds = np.concatenate(bounds) if cols else np.zeros(0)
         # The segment a row's control points centre on (for refining where limits bind).
-        self.segment = np.clip(self.cols[:, 0] // 2 + path.fixed - 2, 0, path.segments - 1)
+        self.segment = np.clip(self.cols[:, 0] // 2 + path.fixed, 0, path.segments - 1)
 
     def slack(self, x):
         """Return b - G x."""
@@ -568,7 +568,7 @@ class _Solver:
             value, grad = terms[0], terms[1]
             self._tick(value)
             lim.linearize(x)
-            sigma = lam / s
+            sigma = np.maximum(lam, mu / s) / s      # never below the primal barrier curvature
             sigma_band = np.zeros_like(terms[2])
             lim.add_weighted(sigma_band, sigma)
             barrier_grad = grad + lim.transpose(mu / s)
@@ -670,12 +670,22 @@ def _into_limits(limits, x, anchor):
     return None
 
 
-def _off_the_faces(path, x):
-    """Return x with its free control points moved a hair inside the box."""
+def _off_the_faces(path, x, share):
+    """
+    Return x with its free control points moved inside the box.
+
+    share > 0 blends them that far toward the box centre (a start the barrier
+    can move from), share 0 only clips them a hair inside.
+    """
     lower, upper = _box(path.problem)
-    width = np.where(np.isfinite(upper - lower), upper - lower, 1.0)
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    width = np.where(finite, upper - lower, 1.0)
+    centre = np.where(finite, 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0)),
+                      0.0)
     p = path.full(x)
     inner = slice(path.fixed, path.count - path.fixed)
+    if share > 0.0:
+        p[inner] += np.where(finite, share * (centre - p[inner]), 0.0)
     p[inner] = np.clip(p[inner], lower + 1e-6 * width, upper - 1e-6 * width)
     return path.free_of(p)
 
@@ -730,7 +740,8 @@ class _Attempt:
         self.anchor = None
         for guess in candidates:
             if guess is not None:
-                for x in (guess, _off_the_faces(path, guess)):
+                for x in [guess] + [_off_the_faces(path, guess, share)
+                                    for share in (0.05, 0.01, 0.0)]:
                     if self.limits.strict(x):
                         self.anchor = x
                         break
@@ -778,11 +789,11 @@ def _refine(attempt, x, solver):
     junction = binding != np.roll(binding, 1)
     junction[0] = False
     junction |= np.roll(junction, -1)
-    seg = np.concatenate((attempt.cost.quadrature.crossings(p)[0], np.flatnonzero(junction)))
+    seg = np.flatnonzero(junction)
+    if path.tf >= MULTISTART_DURATION:     # faster reaches meet 1e-5 without it
+        seg = np.concatenate((seg, attempt.cost.quadrature.crossings(p)[0]))
     seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
-    coarse = path.h > 1.01 * path.h.min()                  # not cut yet
-    if path.h.max() < 1.01 * path.h.min():
-        coarse[:] = True
+    coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES
     around = set(seg[coarse[seg]].tolist())
     if not around:
         return attempt, x, solver.last[0], True, 'converged'
