@@ -31,13 +31,13 @@ SEGMENT_TIME = 0.05       # s between knots
 MIN_SEGMENTS = 16
 MAX_SEGMENTS = 400
 NODES = 6                 # Gauss nodes per segment (or per piece between crossings)
-REFINE = 1                # sub-knots per segment of the polygons that carry the limits
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
 COARSENING = 4            # ... ranked on a knot vector this many times coarser
 COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
-LOCAL_SPLIT = 4           # segments around limit junctions, l0 crossings (slow): cut in 4
+LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
+CROSSING_REFINE_DURATION = 1.0  # s; ... and around l0 crossings from this duration on
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 TIME_LIMIT_MESSAGE = 'time limit reached'
@@ -298,17 +298,15 @@ class _Rows:
 @functools.lru_cache(maxsize=64)
 def _polygon_rows(breaks, fixed):
     """
-    Return the refined position and (unit-duration) velocity polygons as local rows.
+    Return the position and (unit-duration) velocity control polygons as local rows.
 
     For each: cols (R, 6) and coefs (R, 6) on one joint's free control points,
     and ends (R, 2), the weights of the fixed start and goal points. Rows of
     fixed points only are constant (rest, or the end postures) and dropped.
     """
     count = len(breaks) - 1 + 5
-    refine = refinement(breaks, REFINE)                           # fine P = A P
-    fine = split(breaks, range(len(breaks) - 1), REFINE)
     out = []
-    for matrix in (refine, velocity_matrix(fine, 1.0) @ refine):
+    for matrix in (np.eye(count), velocity_matrix(breaks, 1.0)):
         free = matrix[:, fixed:count - fixed]
         keep = np.any(free != 0.0, axis=1)
         free, matrix = free[keep], matrix[keep]
@@ -326,10 +324,11 @@ class LinearLimits(_Rows):
     """
     The box and speed limits as linear rows on the free control points.
 
-    By the convex-hull property a path lies within the extremes of any of its
-    control polygons, and its velocity within those of the velocity spline's.
-    The rows bound the polygons after knot insertion (REFINE sub-knots per
-    segment), which are O(h^2) closer to the curve than the spline's own.
+    By the convex-hull property a path lies within the extremes of its control
+    polygon, and its velocity within those of the velocity spline's. (The
+    polygons after knot insertion would be closer to the curve, but their rows
+    outnumber the variables where a path rests on a bound: degenerate for the
+    interior point. Knots cut around the junctions serve instead.)
     """
 
     def __init__(self, path):
@@ -790,7 +789,7 @@ def _refine(attempt, x, solver):
     junction[0] = False
     junction |= np.roll(junction, -1)
     seg = np.flatnonzero(junction)
-    if path.tf >= MULTISTART_DURATION:     # faster reaches meet 1e-5 without it
+    if path.tf >= CROSSING_REFINE_DURATION:   # faster reaches meet 1e-5 without it
         seg = np.concatenate((seg, attempt.cost.quadrature.crossings(p)[0]))
     seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
     coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES

@@ -155,25 +155,33 @@ class QuinticPath:
         loc = self.local_points(p, seg)
         return [np.einsum('na,naj->nj', b, loc) for b in basis]
 
-    def polynomials(self, p):
-        """Return each segment's power-basis coefficients of q in x: (N, 6 powers, 2)."""
+    def polynomials(self, p, orders=3):
+        """
+        Return per segment the power-basis coefficients in x of q and its time derivatives.
+
+        A list over the order m of (N, 6 - m, 2) arrays.
+        """
         loc = self.local_points(p, np.arange(self.segments))      # (N, 6 points, 2)
-        return np.swapaxes(self.coef, 1, 2) @ loc
+        c = np.swapaxes(self.coef, 1, 2) @ loc
+        out = [c]
+        for m in range(1, orders):
+            # d/dt of sum c_k x^k is sum k c_k x^(k-1) / h.
+            c = c[:, 1:] * (np.arange(1, c.shape[1])[None, :, None] / self.h[:, None, None])
+            out.append(c)
+        return out
 
     def evaluate(self, p, t, orders=3, polynomials=None):
         """Return q, qd, qdd (orders of them) at times t, by Horner's rule per segment."""
         seg, x = self.locate(np.atleast_1d(t))
-        c = self.polynomials(p) if polynomials is None else polynomials
-        c = c[seg]                                                  # (n, 6, 2)
+        coefs = self.polynomials(p, orders) if polynomials is None else polynomials
+        x = x[:, None]
         out = []
-        for m in range(orders):
-            value = c[:, WIDTH - 1 - m]
-            for k in range(WIDTH - 2 - m, -1, -1):
-                value = value * x[:, None] + c[:, k]
-            out.append(value * self.h[seg][:, None] ** -m)
-            # Differentiate: coefficient k of the derivative is (k + 1) c_{k+1}.
-            c = np.concatenate((c[:, 1:] * np.arange(1, c.shape[1])[None, :, None],
-                                np.zeros_like(c[:, :1])), axis=1)
+        for c in coefs[:orders]:
+            c = c[seg]
+            value = c[:, -1]
+            for k in range(c.shape[1] - 2, -1, -1):
+                value = value * x + c[:, k]
+            out.append(value)
         return tuple(out)
 
     def velocity_rows(self):
