@@ -40,6 +40,7 @@ LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
 CROSSING_REFINE_DURATION = 1.0  # s; ... and around l0 crossings from this duration on
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
+SPEED_MARGIN = 1e-9         # relative: the speed rows stay this far below the limit (round-off)
 TIME_LIMIT_MESSAGE = 'time limit reached'
 JOINTS = ('shoulder', 'elbow')
 
@@ -339,7 +340,7 @@ class LinearLimits(_Rows):
         position, velocity = _polygon_rows(path.breaks, path.fixed)
         cols, coefs, bounds = [], [], []
         for j in range(2):
-            speed = np.inf if vmax is None else vmax[j]
+            speed = np.inf if vmax is None else vmax[j] * (1.0 - SPEED_MARGIN)
             ends = np.array([problem.start[j], problem.goal[j]])
             for (c, g, e), scale, low, high in ((position, 1.0, lower[j], upper[j]),
                                                 (velocity, 1.0 / problem.duration, -speed,

@@ -47,13 +47,14 @@ def segment_polynomials(breaks):
     b = np.asarray(breaks)
     local = (np.arange(WIDTH) + 0.5) / WIDTH
     x = (b[:-1, None] + np.diff(b)[:, None] * local).ravel()
-    design = BSpline.design_matrix(x, knots(breaks), DEGREE).toarray()
-    design = design.reshape(segments, WIDTH, -1)
-    powers = np.vander(local, WIDTH, increasing=True)                 # (6 samples, 6 powers)
-    out = np.empty((segments, WIDTH, WIDTH))
-    for k in range(segments):
-        values = design[k][:, k:k + WIDTH]                             # (samples, basis)
-        out[k] = np.linalg.solve(powers, values).T
+    # Six basis functions are nonzero at a point inside segment k: B_k .. B_{k+5}.
+    design = BSpline.design_matrix(x, knots(breaks), DEGREE)
+    first = design.indices.reshape(-1, WIDTH)[:, 0].reshape(segments, WIDTH)
+    assert np.all(first == np.arange(segments)[:, None])
+    values = design.data.reshape(segments, WIDTH, WIDTH)               # (k, sample, basis)
+    powers = np.vander(local, WIDTH, increasing=True)                 # (sample, power)
+    out = np.swapaxes(np.linalg.solve(powers, values), 1, 2)           # (k, basis, power)
+    out = np.ascontiguousarray(out)
     out.setflags(write=False)
     return out
 
