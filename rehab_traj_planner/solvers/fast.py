@@ -37,7 +37,8 @@ MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial 
 COARSENING = 4            # ... ranked on a knot vector this many times coarser
 COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
 LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
-CROSSING_REFINE_DURATION = 1.0  # s; ... and around l0 crossings from this duration on
+CROSSING_REFINE_DURATION = 1.0  # s; ... and once around l0 crossings from this duration on,
+CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 SPEED_MARGIN = 1e-9         # relative: the speed rows stay this far below the limit (round-off)
@@ -161,16 +162,17 @@ class _Nodes:
         w = self.whole.w.reshape(-1, NODES).copy()
         w[split] = 0.0
         whole.w = w.ravel()
-        segs, xs, ws = [], [], []
-        for k in split:
-            edges = np.concatenate(([0.0], cross[1][cross[0] == k], [1.0]))
-            for lo, hi in zip(edges[:-1], edges[1:]):
-                if hi - lo < 1e-12:
-                    continue
-                segs.append(k)
-                xs.append(lo + (hi - lo) * self.xg)
-                ws.append((hi - lo) * path.h[k] * self.wg)
-        pieces = _Blocks(path, np.array(segs), np.concatenate(xs), np.concatenate(ws))
+        # Pieces [previous crossing or 0, crossing] and [last crossing, 1] per segment.
+        seg, x = cross[0], cross[1]                     # sorted by segment, then time
+        first = np.concatenate(([True], seg[1:] != seg[:-1]))
+        last = np.concatenate((seg[1:] != seg[:-1], [True]))
+        lo = np.concatenate((np.where(first, 0.0, np.roll(x, 1)), x[last]))
+        hi = np.concatenate((x, np.ones(int(last.sum()))))
+        seg = np.concatenate((seg, seg[last]))
+        keep = hi - lo >= 1e-12
+        seg, lo, width = seg[keep], lo[keep], (hi - lo)[keep]
+        pieces = _Blocks(path, seg, (lo[:, None] + width[:, None] * self.xg).ravel(),
+                         ((width * path.h[seg])[:, None] * self.wg).ravel())
         return [whole, pieces], cross
 
 
@@ -774,14 +776,15 @@ def _warm_start(attempt, evaluate):
     return attempt.anchor if start is None else start
 
 
-def _refine(attempt, x, solver):
+def _refine(attempt, x, solver, first):
     """
     Cut the segments around l = l0 crossings and limit junctions into LOCAL_SPLIT; re-solve.
 
     Where a muscle crosses l0 the optimum's third derivative jumps, and where a
     limit starts or stops binding the path's smoothness drops too; a C4 spline
     with uniform knots resolves these only at about h^2. The current spline is
-    exactly representable on the new knots (a warm start).
+    exactly representable on the new knots (a warm start). Crossings count on
+    the ``first`` pass only.
     """
     path = attempt.path
     p = path.full(x)
@@ -790,8 +793,10 @@ def _refine(attempt, x, solver):
     junction[0] = False
     junction |= np.roll(junction, -1)
     seg = np.flatnonzero(junction)
-    if path.tf >= CROSSING_REFINE_DURATION:   # faster reaches meet 1e-5 without it
-        seg = np.concatenate((seg, attempt.cost.quadrature.crossings(p)[0]))
+    crossing = attempt.cost.quadrature.crossings(p)[0] if first else np.empty(0, dtype=int)
+    # Faster reaches meet 1e-5 without; a path that rides l = l0 gains little from it.
+    if path.tf >= CROSSING_REFINE_DURATION and crossing.size <= CROSSING_REFINE_MAX:
+        seg = np.concatenate((seg, crossing))
     seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
     coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES
     around = set(seg[coarse[seg]].tolist())
@@ -852,11 +857,11 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
                 start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
                 start = fine.anchor if start is None else start
         x, value, ok, message = solver.solve(start)
-        for _ in range(REFINE_PASSES):
+        for k in range(REFINE_PASSES):
             if not ok:
                 break
             before = fine
-            fine, x, value, ok, message = _refine(fine, x, solver)
+            fine, x, value, ok, message = _refine(fine, x, solver, k == 0)
             if fine is before:
                 break
     except DeadlineReached:
