@@ -41,6 +41,7 @@ CROSSING_REFINE_DURATION = 1.0  # s; ... and once around l0 crossings from this 
 CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
+WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
 SPEED_MARGIN = 1e-9         # relative: the speed rows stay this far below the limit (round-off)
 TIME_LIMIT_MESSAGE = 'time limit reached'
 JOINTS = ('shoulder', 'elbow')
@@ -771,7 +772,8 @@ def _warm_start(attempt, evaluate):
     """Return the control points of a motion on this attempt's knots, strictly inside."""
     path = attempt.path
     q = evaluate(greville(path.breaks, path.tf))[0]
-    x = path.free_of(interpolate(path.breaks, path.tf, q))
+    # Interpolation on other knots may cross a bound the motion touches: clip first.
+    x = _off_the_faces(path, path.free_of(interpolate(path.breaks, path.tf, q)), 0.0)
     start = _into_limits(attempt.limits, x, attempt.anchor)
     return attempt.anchor if start is None else start
 
@@ -804,7 +806,7 @@ def _refine(attempt, x, solver, first):
         return attempt, x, solver.last[0], True, 'converged'
     refined = _Attempt(path.problem, split(path.breaks, around, LOCAL_SPLIT))
     start = _warm_start(refined, lambda t: path.evaluate(p, t, 1))
-    solver.cost, solver.limits, solver.mu_start = refined.cost, refined.limits, 1e-4
+    solver.cost, solver.limits, solver.mu_start = refined.cost, refined.limits, WARM_MU
     x, value, ok, message = solver.solve(start)
     return refined, x, value, ok, message
 
@@ -840,6 +842,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
         start = fine.anchor
         if initial is not None:
             start = _warm_start(fine, initial.evaluate)
+            solver.mu_start = WARM_MU
         if several:
             # Rank the guesses on a coarser nested knot vector, refine the best exactly.
             coarse = _Attempt(problem, uniform(segments // ratio)) if ratio > 1 else fine
