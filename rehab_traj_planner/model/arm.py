@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 
+SIDES = ('right', 'left')
 # Eq. (16): joint viscosity, N m s.
 PAPER_DAMPING = ((0.74, 0.10), (0.10, 0.82))
 
@@ -38,7 +39,9 @@ class ArmParameters:
     Two-link planar arm (Fig. 1a, Table 1), SI units.
 
     ``length``, ``mass``, ``com`` (L_g, from the proximal joint) and ``inertia``
-    (about the segment COM) are (upper arm, forearm + hand) pairs.
+    (about the segment COM) are (upper arm, forearm + hand) pairs. ``side`` is
+    'right' (the paper's arm) or 'left': the joint angles keep their anatomical
+    meaning, and kinematics.py mirrors the hand x of a left arm.
     """
 
     length: tuple = (0.298, 0.419)
@@ -46,9 +49,12 @@ class ArmParameters:
     com: tuple = (0.152, 0.181)
     inertia: tuple = (0.0159, 0.0257)
     damping: tuple = PAPER_DAMPING
+    side: str = 'right'
 
     def __post_init__(self):
         """Check that every parameter is physical."""
+        if self.side not in SIDES:
+            raise ValueError(f"arm side must be 'right' or 'left', got {self.side!r}")
         for name in ('length', 'mass', 'com', 'inertia'):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != (2,) or not np.all(np.isfinite(value)):
@@ -96,7 +102,7 @@ class ArmParameters:
 TABLE1 = ArmParameters()
 
 
-def arm_from_anthropometry(height, body_mass, sex='male', damping=PAPER_DAMPING):
+def arm_from_anthropometry(height, body_mass, sex='male', damping=PAPER_DAMPING, side='right'):
     """
     Scale de Leva (1996) segment fractions to a patient's height (m) and mass (kg).
 
@@ -128,4 +134,4 @@ def arm_from_anthropometry(height, body_mass, sex='male', damping=PAPER_DAMPING)
     i2 = i_f + mf * (cf - c2) ** 2 + ih + mh * (hand_com - c2) ** 2
     l2 = lf + (table['hand'][0] + _PROXIMAL_PHALANX[sex] * table['stature']) * scale
     return ArmParameters(length=(l1, l2), mass=(m1, m2), com=(c1, c2),
-                         inertia=(i1, i2), damping=damping)
+                         inertia=(i1, i2), damping=damping, side=side)

@@ -2,9 +2,10 @@
 Hand targets to joint postures for the planning service (no rclpy).
 
 A request names hand positions (x, y, m) in the shoulder frame. They are
-turned into joint postures by the inverse kinematics of the right arm,
-elbow-up branch (0 < th2 < pi, eq. 2), with the shoulder angle wrapped into
-(-pi, pi], and checked against the patient's range of motion.
+turned into joint postures by the inverse kinematics of the patient's arm
+(either side, kinematics.py), elbow flexed (0 < th2 < pi, eq. 2), with the
+shoulder angle wrapped into (-pi, pi], and checked against the patient's
+range of motion.
 
 Goal tolerance (nav_msgs/GetPlan's ``tolerance``): when the goal is out of
 reach or its posture lies outside the patient's range of motion, the goal

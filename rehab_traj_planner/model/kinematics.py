@@ -3,6 +3,11 @@ Planar two-link kinematics (eqs. 1, 2, 23, 24), vectorised over samples.
 
 Joint arrays have shape (..., 2): (th1, th2) in rad, shoulder and elbow.
 Hand arrays have shape (..., 2): (x, y) in m in the shoulder frame.
+
+Either arm: the joint angles keep their anatomical meaning (flexion positive)
+on both sides, and a left arm's hand is the right arm's mirrored in x. The
+mirror is applied here only (hand_mirror), so forward and inverse
+kinematics, the Jacobian and everything built on them agree.
 """
 
 import numpy as np
@@ -19,37 +24,44 @@ def _angles(q):
     return q[..., 0], q[..., 0] + q[..., 1]
 
 
+def hand_mirror(arm):
+    """Return the factors (sx, 1) that take the right arm's hand frame to this arm's."""
+    return np.array([-1.0 if arm.side == 'left' else 1.0, 1.0])
+
+
 def elbow_position(arm, q):
     """Position of the elbow joint, m."""
     a1, _ = _angles(q)
-    return arm.length[0] * np.stack((np.cos(a1), np.sin(a1)), axis=-1)
+    return arm.length[0] * np.stack((np.cos(a1), np.sin(a1)), axis=-1) * hand_mirror(arm)
 
 
 def forward_kinematics(arm, q):
-    """Hand position, eq. (1)."""
+    """Hand position, eq. (1) (x mirrored for a left arm)."""
     a1, a12 = _angles(q)
     l1, l2 = arm.length
     return np.stack((l1 * np.cos(a1) + l2 * np.cos(a12),
-                     l1 * np.sin(a1) + l2 * np.sin(a12)), axis=-1)
+                     l1 * np.sin(a1) + l2 * np.sin(a12)), axis=-1) * hand_mirror(arm)
 
 
 def inverse_kinematics(arm, hand):
     """
-    Joint angles of the right arm (0 < th2 < pi) for a hand position, eq. (2).
+    Joint angles (0 < th2 < pi, elbow flexed) for a hand position, eq. (2).
 
-    Raises UnreachableError naming the first point out of reach.
+    A left arm's hand is mirrored into the right arm's frame first. Raises
+    UnreachableError naming the first point out of reach.
     """
     hand = np.asarray(hand, dtype=float)
     if hand.shape[-1:] != (2,):
         raise ValueError(f'hand positions must have a last axis of size 2, got {hand.shape}')
     l1, l2 = arm.length
-    x, y = hand[..., 0], hand[..., 1]
+    mirror = hand_mirror(arm)
+    x, y = hand[..., 0] * mirror[0], hand[..., 1]
     r = np.hypot(x, y)
     outer, inner = l1 + l2, abs(l1 - l2)
     bad = ~np.isfinite(r) | (r > outer) | (r < inner)
     if np.any(bad):
         i = np.argwhere(np.atleast_1d(bad))[0]
-        px, py, pr = (float(np.atleast_1d(v)[tuple(i)]) for v in (x, y, r))
+        px, py, pr = (float(np.atleast_1d(v)[tuple(i)]) for v in (x * mirror[0], y, r))
         if pr > outer:
             why = f'{pr:.3f} m > {outer:.3f} m'
         elif pr < inner:
@@ -72,7 +84,8 @@ def jacobian(arm, q):
     l1, l2 = arm.length
     s1, c1, s12, c12 = np.sin(a1), np.cos(a1), np.sin(a12), np.cos(a12)
     return np.stack((np.stack((-l1 * s1 - l2 * s12, -l2 * s12), axis=-1),
-                     np.stack((l1 * c1 + l2 * c12, l2 * c12), axis=-1)), axis=-2)
+                     np.stack((l1 * c1 + l2 * c12, l2 * c12), axis=-1)),
+                    axis=-2) * hand_mirror(arm)[:, None]
 
 
 def jacobian_rate(arm, q, qd):
@@ -84,7 +97,7 @@ def jacobian_rate(arm, q, qd):
     s1, c1, s12, c12 = np.sin(a1), np.cos(a1), np.sin(a12), np.cos(a12)
     return np.stack((np.stack((-l1 * c1 * w1 - l2 * c12 * w12, -l2 * c12 * w12), axis=-1),
                      np.stack((-l1 * s1 * w1 - l2 * s12 * w12, -l2 * s12 * w12), axis=-1)),
-                    axis=-2)
+                    axis=-2) * hand_mirror(arm)[:, None]
 
 
 def hand_velocity(arm, q, qd):

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from rehab_traj_planner.model.arm import arm_from_anthropometry, ArmParameters, TABLE1
+from rehab_traj_planner.model.arm import arm_from_anthropometry, ArmParameters, SIDES, TABLE1
 from rehab_traj_planner.model.muscles import N_MUSCLES, PAPER_F0, PassiveMuscles
 
 
@@ -40,6 +40,9 @@ PARAMETERS = (
     ParameterSpec('arm.body_mass', 'double', 80.0, 'Body mass, kg (with arm.height > 0).',
                   minimum=20.0, maximum=250.0),
     ParameterSpec('arm.sex', 'string', 'male', "'male' or 'female' (with arm.height > 0)."),
+    ParameterSpec('arm.side', 'string', 'right',
+                  "'right' (the paper's) or 'left'. Joint angles keep their anatomical meaning "
+                  '(flexion positive) on both sides; the left hand x is the right one mirrored.'),
     ParameterSpec('arm.length', 'double[]', list(TABLE1.length),
                   'Link lengths L1, L2 (shoulder-elbow, elbow-fingertip), m. Table 1.', 2,
                   0.0, 1.0, True),
@@ -209,7 +212,9 @@ def patient_from_parameters(values):
             raise ValueError(f'range_of_motion: {joint} lower {math.degrees(lower[i]):.1f} deg '
                              f'must be below upper {math.degrees(upper[i]):.1f} deg')
     if lower[1] < 0.0 or upper[1] > math.pi:
-        raise ValueError('range_of_motion: the elbow must stay within 0..180 deg (right arm)')
+        raise ValueError('range_of_motion: the elbow must stay within 0..180 deg of flexion')
+    if params['arm.side'] not in SIDES:
+        raise ValueError(f"arm.side must be 'right' or 'left', got {params['arm.side']!r}")
     if params['assistance.forgetting_factor'] >= 1.0:
         raise ValueError('assistance.forgetting_factor must be < 1 so old assistance fades')
     damping = np.reshape(params['arm.damping'], (2, 2))
@@ -219,13 +224,14 @@ def patient_from_parameters(values):
     if params['arm.height'] > 0.0:
         try:
             arm = arm_from_anthropometry(params['arm.height'], params['arm.body_mass'],
-                                         params['arm.sex'], damping=params['arm.damping'])
+                                         params['arm.sex'], damping=params['arm.damping'],
+                                         side=params['arm.side'])
         except ValueError as err:
             raise ValueError(f'arm.height, arm.body_mass, arm.sex: {err}') from None
     else:
         arm = ArmParameters(length=tuple(params['arm.length']), mass=tuple(params['arm.mass']),
                             com=tuple(params['arm.com']), inertia=tuple(params['arm.inertia']),
-                            damping=tuple(params['arm.damping']))
+                            damping=tuple(params['arm.damping']), side=params['arm.side'])
     return Patient(
         name=params['patient_name'], arm=arm,
         muscles_enabled=tuple(params['muscles.enabled']),
@@ -269,6 +275,35 @@ def read_parameter_file(path, node_name='rehab_traj_planner'):
             return flatten_parameters(section['ros__parameters'])
     raise ValueError(f"patient file {path} has no '{node_name}: ros__parameters:' (or '/**') "
                      'section')
+
+
+def write_parameter_file(path, values, comment=''):
+    """
+    Write a complete patient profile as a ROS 2 parameter file for any node (``/**``).
+
+    ``values`` is a flat mapping (missing names take defaults); it is
+    validated first, and written in PARAMETERS order, nested by group, so
+    that load_patient and ``--params-file`` read it back. ``comment`` lines
+    head the file.
+    """
+    import yaml
+    patient = patient_from_parameters(values)
+    tree = {}
+    for spec in PARAMETERS:
+        *groups, leaf = spec.name.split('.')
+        node = tree
+        for group in groups:
+            node = node.setdefault(group, {})
+        node[leaf] = patient.parameters[spec.name]
+    text = yaml.safe_dump({'/**': {'ros__parameters': tree}}, default_flow_style=None,
+                          sort_keys=False, width=100)
+    head = ''.join(f'# {line}\n' if line else '#\n' for line in comment.splitlines())
+    try:
+        with open(path, 'w', encoding='utf-8') as stream:
+            stream.write(head + text)
+    except OSError as err:
+        raise ValueError(f'cannot write patient file {path}: {err.strerror}') from None
+    return patient
 
 
 def load_patient(yaml_path):
