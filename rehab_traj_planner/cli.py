@@ -1,5 +1,5 @@
 """
-Command line: plan, field, serve, mock-robot, demo and reproduce.
+Command line: plan, field, identify, serve, mock-robot, demo and reproduce.
 
 Angles are degrees only here, for humans; everything inside is in radians.
 """
@@ -81,6 +81,28 @@ def _field_command(args):
         print(f'{round(math.degrees(a)):7d} ' + ''.join(f'{v:7.2f}' for v in row))
 
 
+def _identify_command(args):
+    from rehab_traj_planner.model.identification import identify, read_holds_csv
+    from rehab_traj_planner.model.patient import write_parameter_file
+    base = _patient(args.patient)
+    q, tau = read_holds_csv(args.holds)
+    name = args.name or f'{base.name}_identified'
+    result = identify(q, tau, base, fit_f0=args.fit_f0, name=name)
+    if args.out:
+        write_parameter_file(args.out, result.parameters,
+                             f'Patient profile {name}: muscles identified from {len(q)} static '
+                             f'holds in {args.holds}\n(python -m rehab_traj_planner identify); '
+                             f'residual RMS {np.max(result.rms_residual):.3f} N m.')
+    if args.json:
+        json.dump(dict(result.as_dict(), patient=name, out=args.out), sys.stdout)
+        sys.stdout.write('\n')
+        return
+    print(f'identified from {len(q)} holds in {args.holds}, base profile {base.name}')
+    print(result.table())
+    if args.out:
+        print(f'profile {name} written to {args.out}')
+
+
 def _ros_command(name):
     def run(args):
         from rehab_traj_planner.ros import cli as ros_cli
@@ -123,6 +145,16 @@ def build_parser():
     field.add_argument('--th1-points', type=int, default=15)
     field.add_argument('--th2-points', type=int, default=10)
     field.set_defaults(run=_field_command)
+    ident = sub.add_parser('identify', help='identify the passive muscles from static holds')
+    ident.add_argument('holds', help='CSV file with columns th1_deg,th2_deg,tau1,tau2: '
+                       'posture in degrees, torque (N m) the robot needed to hold the relaxed '
+                       'arm there')
+    ident.add_argument('--out', help='write the identified profile to this parameter file')
+    ident.add_argument('--patient', help='base profile (arm, range, F0; default: Table 1)')
+    ident.add_argument('--fit-f0', action='store_true', help='fit F0 too (default: held)')
+    ident.add_argument('--name', help='patient_name of the profile (default: BASE_identified)')
+    ident.add_argument('--json', action='store_true', help='print the fit as one JSON object')
+    ident.set_defaults(run=_identify_command)
     for name, (func, text) in ROS_COMMANDS.items():
         ros = sub.add_parser(name, help=text)
         ros.add_argument('ros_args', nargs=argparse.REMAINDER,

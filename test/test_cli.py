@@ -1,4 +1,4 @@
-"""The command line: plan and field, their JSON, and their errors."""
+"""The command line: plan, field and identify, their JSON, and their errors."""
 
 import json
 import math
@@ -9,10 +9,14 @@ import sys
 import numpy as np
 import pytest
 from rehab_traj_planner.cli import main
+from rehab_traj_planner.model.identification import (default_hold_postures, holding_torque,
+                                                     write_holds_csv)
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, load_patient
 from rehab_traj_planner.model.postures import DURATION_INTERCEPT, DURATION_SLOPE, reach_distance
 
 ROOT = Path(__file__).resolve().parents[1]
 TIGHT = str(ROOT / 'config' / 'patients' / 'flexor_tightness.yaml')
+TIGHT_LEFT = str(ROOT / 'config' / 'patients' / 'flexor_tightness_left.yaml')
 
 
 def run_json(capsys, *argv):
@@ -72,3 +76,27 @@ def test_errors_exit_non_zero_with_a_one_line_reason(argv, message):
 def test_a_negative_shoulder_angle_is_a_posture_not_an_option(capsys):
     plan = run_json(capsys, 'plan', 'S2', '-20,0', '--json')
     assert plan['q'][-1] == pytest.approx([math.radians(-20.0), 0.0])
+
+
+def test_left_arm_plan_json_mirrors_the_hand_only(capsys):
+    right = run_json(capsys, 'plan', 'S1', 'T3', '--json', '--patient', TIGHT)
+    left = run_json(capsys, 'plan', 'S1', 'T3', '--json', '--patient', TIGHT_LEFT)
+    assert left['q'] == right['q'] and left['tau'] == right['tau']
+    assert np.array(left['hand']) == pytest.approx(np.array(right['hand']) * [-1.0, 1.0])
+
+
+def test_identify_prints_the_table_and_writes_a_loadable_profile(tmp_path, capsys):
+    q = default_hold_postures(FLEXOR_TIGHTNESS)
+    tau = holding_torque(FLEXOR_TIGHTNESS, q) + np.random.default_rng(5).normal(0, 0.1, q.shape)
+    holds, out = tmp_path / 'holds.csv', tmp_path / 'profile.yaml'
+    write_holds_csv(holds, q, tau)
+    assert main(['identify', str(holds), '--out', str(out), '--name', 'anna']) == 0
+    text = capsys.readouterr().out
+    assert 'muscles.l0_scale[0]' in text and '+-' in text and 'residual RMS' in text
+    assert 'warning: posterior deltoid' in text
+    profile = load_patient(out)
+    assert profile.name == 'anna' and profile.muscles_enabled == FLEXOR_TIGHTNESS.muscles_enabled
+    assert np.array(profile.l0_scale)[[0, 2, 4]] == pytest.approx([0.9] * 3, abs=0.01)
+    fit = run_json(capsys, 'identify', str(holds), '--json')
+    assert fit['identifiable']['muscles.l0_scale[0]'] and fit['out'] is None
+    assert fit['uncertainty']['muscles.l0_scale[0]'] < 0.01

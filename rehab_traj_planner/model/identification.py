@@ -27,6 +27,7 @@ from rehab_traj_planner.model.patient import patient_from_parameters
 from scipy.optimize import least_squares
 
 HOLD_GRID = (4, 4)            # default holds: shoulder levels x elbow levels
+HOLD_MARGIN = math.radians(3.0)   # holds this far inside the range bounds
 L0_SCALE_BOUNDS = (0.5, 1.6)  # searched l0_scale; above ~1.5 a muscle is slack everywhere
 F0_BOUNDS = (1.0, 2000.0)     # searched F0, N
 RANK_TOLERANCE = 1e-6         # relative singular value below which a direction is lost
@@ -37,17 +38,27 @@ def default_hold_postures(patient, grid=HOLD_GRID):
     """
     Return the default hold postures (rad, n x 2): a grid over the range of motion.
 
-    Four shoulder by four elbow levels, corners included. Muscle lengths are
-    linear in the joint angles (eq. 10), so each muscle is longest at a
-    corner of the range: a muscle the grid leaves slack is slack over the
-    whole range. Four levels per joint put at least two distinct stretched
-    lengths of every muscle with l0_scale up to about 1.1 on the grid, and the
-    elbow levels at each shoulder level separate the biarticular muscles
-    (5, 6) from the single-joint ones.
+    Four shoulder by four elbow levels, the outer ones HOLD_MARGIN (3 deg)
+    inside the range bounds, so that a trajectory to a hold need not end on
+    a bound. Muscle lengths are linear in the joint angles (eq. 10), so each
+    muscle is longest at a corner of the range: a muscle the grid leaves
+    slack is slack over the whole range but for its last 3 degrees. Four
+    levels per joint put at least two distinct stretched lengths of every
+    muscle with l0_scale up to about 1.1 on the grid, and the elbow levels
+    at each shoulder level separate the biarticular muscles (5, 6) from the
+    single-joint ones. The order is serpentine, so a robot moves one grid
+    step from each hold to the next.
     """
-    th1 = np.linspace(patient.rom_lower[0], patient.rom_upper[0], grid[0])
-    th2 = np.linspace(patient.rom_lower[1], patient.rom_upper[1], grid[1])
-    return np.stack(np.meshgrid(th1, th2, indexing='ij'), axis=-1).reshape(-1, 2)
+    grid = tuple(int(n) for n in grid)
+    if len(grid) != 2 or min(grid) < 2:
+        raise ValueError(f'the hold grid needs two levels or more per joint, got {list(grid)}')
+    lower = patient.rom_lower + HOLD_MARGIN
+    upper = patient.rom_upper - HOLD_MARGIN
+    th1 = np.linspace(lower[0], upper[0], grid[0])
+    th2 = np.linspace(lower[1], upper[1], grid[1])
+    q = np.stack(np.meshgrid(th1, th2, indexing='ij'), axis=-1)
+    q[1::2] = q[1::2, ::-1]        # serpentine order: each move to the next hold is short
+    return q.reshape(-1, 2)
 
 
 def holding_torque(patient, q):
@@ -111,8 +122,9 @@ class Identification:
     The identified passive muscles, their uncertainties and the residual report.
 
     ``names`` are the fitted parameters ('muscles.l0_scale[i]', 'muscles.f0[i]'),
-    ``values`` their estimates and ``uncertainty`` one standard deviation
-    from s^2 (J^T J)^-1 at the solution (nan where not identifiable).
+    ``values`` their estimates, ``covariance`` s^2 (J^T J)^-1 at the solution
+    with s^2 the residual variance, and ``uncertainty`` one standard
+    deviation from it (nan where not identifiable).
     ``stretched`` counts the holds that stretch each muscle past l0 at the
     solution. ``parameters`` is the complete identified profile (flat ROS 2
     names) and ``patient`` the Patient built from it.
@@ -121,6 +133,7 @@ class Identification:
     names: list
     values: np.ndarray
     uncertainty: np.ndarray
+    covariance: np.ndarray
     identifiable: np.ndarray
     stretched: np.ndarray
     q: np.ndarray
@@ -165,11 +178,13 @@ class Identification:
     def as_dict(self):
         """Return a JSON-ready summary (SI units)."""
         return {'parameters': {n: float(v) for n, v in zip(self.names, self.values)},
-                'uncertainty': {n: float(u) for n, u in zip(self.names, self.uncertainty)},
+                'uncertainty': {n: float(u) if math.isfinite(u) else None
+                                for n, u in zip(self.names, self.uncertainty)},
                 'identifiable': {n: bool(i) for n, i in zip(self.names, self.identifiable)},
                 'holds_stretched': self.stretched.astype(int).tolist(),
                 'rms_residual': self.rms_residual.tolist(), 'max_residual': self.max_residual,
-                'sigma': self.sigma, 'dof': self.dof, 'rank': self.rank,
+                'sigma': self.sigma if math.isfinite(self.sigma) else None, 'dof': self.dof,
+                'rank': self.rank,
                 'warnings': list(self.warnings),
                 'muscles.enabled': list(self.parameters['muscles.enabled']),
                 'muscles.l0_scale': list(self.parameters['muscles.l0_scale']),
@@ -352,12 +367,12 @@ def _report(problem, fit, requested, weak, base, name):
     if dof <= 0:
         warnings.append('as many fitted parameters as torque values: no residual variance, '
                         'so no uncertainty; add holds')
-    uncertainty = np.full(len(names), math.nan)
+    covariance = np.full((len(names), len(names)), math.nan)
     good = np.flatnonzero(identifiable)
     if good.size and dof > 0:
         sub = jac[:, good]
-        # Eq.: covariance s^2 (J^T J)^-1 of the linearised fit at the solution.
-        uncertainty[good] = np.sqrt(np.diag(sigma ** 2 * np.linalg.inv(sub.T @ sub)))
+        # The linearised fit's covariance s^2 (J^T J)^-1 at the solution.
+        covariance[np.ix_(good, good)] = sigma ** 2 * np.linalg.inv(sub.T @ sub)
     at_bound = [names[i] for i in good if fit.active_mask[i] != 0]
     if at_bound:
         warnings.append('at a search bound (the estimate may lie beyond it): '
@@ -372,11 +387,12 @@ def _report(problem, fit, requested, weak, base, name):
     full = _Fit(model, q, problem.tau, problem.enabled, scale, f0, requested, problem.fit_f0)
     where = [full.names.index(n) for n in names]
     values = np.concatenate((scale[requested], f0[requested] if problem.fit_f0 else []))
-    spread = np.full(len(full.names), math.nan)
-    spread[where] = uncertainty
+    spread = np.full((len(full.names),) * 2, math.nan)
+    spread[np.ix_(where, where)] = covariance
     known = np.zeros(len(full.names), dtype=bool)
     known[where] = identifiable
-    return Identification(names=full.names, values=values, uncertainty=spread,
+    return Identification(names=full.names, values=values,
+                          uncertainty=np.sqrt(np.diag(spread)), covariance=spread,
                           identifiable=known, stretched=stretched, q=q, tau=problem.tau,
                           residuals=residuals, rank=rank, sigma=sigma, dof=dof,
                           warnings=warnings, parameters=params,

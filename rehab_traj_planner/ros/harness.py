@@ -23,7 +23,8 @@ from nav_msgs.srv import GetPlan
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
+                             SingleThreadedExecutor)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -41,14 +42,15 @@ def run_node(node_class, args=None):
     Spin one node of ``node_class`` in the default context until shutdown.
 
     The body of each node's main(); returns the process exit code (1 when the
-    node refuses its parameters).
+    node refuses its parameters). The executor is multi-threaded: a service
+    that waits on subscriptions (the planner's ~/identify) needs it.
     """
     rclpy.init(args=args)
     code = 0
     node = None
     try:
         node = node_class()
-        executor = SingleThreadedExecutor()
+        executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

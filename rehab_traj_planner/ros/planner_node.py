@@ -24,6 +24,8 @@ Interfaces (relative names resolve in the node's namespace):
   the trial-to-trial adaptation of the assistance. A report names its reach
   by the planned positions it carries; it trains only the published
   trajectory of that reach still awaiting its report.
+* service ``~/identify`` (std_srvs/srv/Trigger): measure static holds and
+  identify the passive muscles (ros/identification.py, parameters identify.*).
 * service ``~/reset_adaptation`` (std_srvs/srv/Trigger): forget what was
   learned. That is also done whenever a parameter changes that alters the
   required torque or the assistance: ``patient_name``, ``arm.*``,
@@ -63,6 +65,7 @@ from rehab_traj_planner.ros.conversions import (
     plan_to_joint_trajectory, python_value, stamp_nanoseconds, tracking_error_from_msg,
     tracking_set_point_from_msg, validate_trajectory_msg)
 from rehab_traj_planner.ros.harness import run_node
+from rehab_traj_planner.ros.identification import HoldIdentifier
 from rehab_traj_planner.solvers.problem import COSTS
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -241,6 +244,7 @@ class PlannerNode(Node):
                                  10, callback_group=inputs)
         self.create_service(GetPlan, '~/plan', self._on_plan)
         self.create_service(Trigger, '~/reset_adaptation', self._on_reset_adaptation)
+        self._identifier = HoldIdentifier(self, self._publish_checked)
         self.get_logger().info(
             f"planning for patient '{self._patient.name}' with the {self._settings.solver} "
             f'solver; service {self.resolve_service_name("~/plan")}')
@@ -439,6 +443,11 @@ class PlannerNode(Node):
             self._report_failure(f'internal error: {type(err).__name__}: {err}', request,
                                  patient, began)
         return response
+
+    def _publish_checked(self, trajectory, plan, effort, settings):
+        """Publish a trajectory of ours on ~/joint_trajectory once _check_publishable passes."""
+        self._check_publishable(trajectory, plan, effort, settings)
+        self._trajectory_pub.publish(trajectory)
 
     @staticmethod
     def _check_publishable(trajectory, plan, effort, settings):

@@ -35,12 +35,13 @@ def test_holding_torque_balances_the_muscles_with_the_notes_sign():
     assert np.all(holding_torque(NORMAL, q) == 0.0)
 
 
-def test_default_holds_are_a_4_by_4_grid_with_the_range_corners():
+def test_default_holds_are_a_4_by_4_grid_three_degrees_inside_the_range_corners():
     q = default_hold_postures(NORMAL)
     assert q.shape == (16, 2)
     for corner in ((NORMAL.rom_lower[0], NORMAL.rom_lower[1]),
                    (NORMAL.rom_upper[0], NORMAL.rom_upper[1])):
-        assert np.min(np.linalg.norm(q - corner, axis=1)) == 0.0
+        assert np.min(np.max(np.abs(q - corner), axis=1)) == pytest.approx(math.radians(3.0))
+    assert np.all(np.linalg.norm(np.diff(q, axis=0), axis=1) < math.radians(46.0))
     # Every muscle of SIX is stretched past l0 at two or more distinct lengths.
     lengths = SIX.muscles.lengths(q)
     for i in range(6):
@@ -135,12 +136,34 @@ def test_one_posture_repeated_is_rank_deficient():
 
 
 def test_planning_with_the_identified_profile_matches_the_true_one():
-    result = identify(*synthetic_holds(FLEXOR_TIGHTNESS, NOISE, 3), NORMAL)
+    result = identify(*synthetic_holds(FLEXOR_TIGHTNESS), NORMAL)
     for start, goal, duration in (('S1', 'T3', 0.9), ('S3', 'T1', 0.66)):
         true = plan_reach(POSTURES[start], POSTURES[goal], duration, FLEXOR_TIGHTNESS)
         found = plan_reach(POSTURES[start], POSTURES[goal], duration, result.patient)
         assert abs(found.cost / true.cost - 1.0) < 0.01
-        assert np.max(np.abs(found.q - true.q)) < math.radians(0.5)
+        assert np.max(np.abs(found.q - true.q)) < 1e-4
+
+
+def test_with_noisy_holds_the_cost_stays_within_its_propagated_uncertainty():
+    # J is steep in l0 (eq. 12 is exponential): 0.1 N m of noise moves it by about 1 %,
+    # as much as the covariance of the scales, propagated through J, predicts.
+    result = identify(*synthetic_holds(FLEXOR_TIGHTNESS, NOISE, 6), NORMAL)
+    tight = [0, 2, 4]
+    cov = result.covariance[np.ix_(tight, tight)]
+    start, goal, duration = POSTURES['S2'], POSTURES['T1'], 0.60
+    true = plan_reach(start, goal, duration, FLEXOR_TIGHTNESS)
+    found = plan_reach(start, goal, duration, result.patient)
+    assert np.max(np.abs(found.q - true.q)) < math.radians(0.5)
+    h = 1e-3
+    grad = []
+    for i in tight:
+        scale = list(result.patient.l0_scale)
+        scale[i] += h
+        moved = patient_from_parameters({**result.parameters, 'muscles.l0_scale': scale})
+        grad.append((plan_reach(start, goal, duration, moved).cost - found.cost) / h)
+    sd = math.sqrt(np.array(grad) @ cov @ np.array(grad))
+    assert 0.003 * true.cost < sd < 0.03 * true.cost
+    assert abs(found.cost - true.cost) < 3.0 * sd
 
 
 def test_identified_profile_file_is_complete_and_loads_back(tmp_path):
