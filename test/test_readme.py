@@ -10,9 +10,10 @@ README = (Path(__file__).resolve().parents[1] / 'README.md').read_text(encoding=
 
 def node_parameter_names():
     pytest.importorskip('rclpy')
+    from rehab_traj_planner.ros.identification import IDENTIFY_PARAMETERS as IDENTIFY
     from rehab_traj_planner.ros.mock_robot_node import NODE_PARAMETERS as MOCK
     from rehab_traj_planner.ros.planner_node import NODE_PARAMETERS as PLANNER
-    return sorted(set(PLANNER) | set(MOCK))
+    return sorted(set(PLANNER) | set(MOCK) | set(IDENTIFY))
 
 
 def test_every_patient_parameter_is_documented():

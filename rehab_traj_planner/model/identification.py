@@ -336,9 +336,9 @@ def _report(problem, fit, requested, weak, base, name):
         why = ('its passive torque stays below twice the residual noise at every hold, so it '
                'cannot be told from a slack muscle' if m in weak else
                'no hold stretches it past l0, so its l0_scale cannot be identified')
-        warnings.append(f'{MUSCLE_NAMES[m]} (muscle {m + 1}): {why} (the holds only show '
-                        f'l0_scale >= {bound:.3f}); it is left out of the profile '
-                        '(muscles.enabled false)')
+        warnings.append(f'{MUSCLE_NAMES[m]} (muscle {m + 1}): {why} (any l0_scale >= '
+                        f'{bound:.3f} leaves it slack at every hold); it is left out of the '
+                        'profile (muscles.enabled false)')
     jac = problem.jacobian(theta) if names else np.zeros((q.size, 0))
     informed = np.array([stretched[m] > 0 for m in muscle_of], dtype=bool)
     if problem.fit_f0:

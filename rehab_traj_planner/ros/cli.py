@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-PATIENT_FILES = ('normal', 'flexor_tightness')
+PATIENT_FILES = ('normal', 'flexor_tightness', 'flexor_tightness_left')
+DEMO_PATIENTS = ('normal', 'flexor_tightness')   # the paper's two arms
 
 
 def serve(argv):
@@ -166,7 +167,7 @@ def _figures(out_dir, results, patients):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from rehab_traj_planner.model.kinematics import forward_kinematics
+    from rehab_traj_planner.model.kinematics import forward_kinematics, hand_mirror
     from rehab_traj_planner.model.muscles import PAPER_WORKSPACE, static_field_grid
     from rehab_traj_planner.model.postures import POSTURES
 
@@ -204,7 +205,7 @@ def _figures(out_dir, results, patients):
                      'on the mock robot)')
         ax.set_xlabel('x (m)')
         ax.set_ylabel('y (m)')
-        ax.set_xlim(-0.6, 0.75)
+        ax.set_xlim(*sorted(np.array([-0.6, 0.75]) * hand_mirror(patient.arm)[0]))
         ax.set_ylim(-0.3, 0.75)
         ax.set_aspect('equal')
         ax.legend(fontsize=7, loc='upper right')
@@ -371,8 +372,8 @@ def demo(argv):
     parser.add_argument('--trials', type=int, default=5,
                         help='trials of the adaptation example (default 5, 0 to skip)')
     parser.add_argument('--patients', nargs='+', choices=PATIENT_FILES,
-                        default=list(PATIENT_FILES),
-                        help='patient files to run, in order (default: all)')
+                        default=list(DEMO_PATIENTS),
+                        help="patient files to run, in order (default: the paper's two)")
     parser.add_argument('--reaches', type=_reach_count, default=9,
                         help="plan only the first N of the paper's 9 reaches (default 9)")
     parser.add_argument('--bag', metavar='DIR',

@@ -67,11 +67,13 @@ IDENTIFY_PARAMETERS = {
                             'written to, for `python -m rehab_traj_planner identify`; empty '
                             'writes none.', -math.inf, math.inf, False),
     'identify.grid': ([4, 4], 'integer[]',
-                      'Hold postures: shoulder levels x elbow levels of a grid over the range '
-                      'of motion, corners included (2..8 each).', -math.inf, math.inf, False),
+                      'Hold postures: shoulder levels x elbow levels (2 or more each) of a grid '
+                      'over the range of motion, its outer levels 3 deg inside the bounds.',
+                      -math.inf, math.inf, False),
     'identify.settle_time': (1.0, 'double',
-                             'Robot time, s, the arm is left to settle at a hold after the '
-                             'trajectory ends, before averaging.', 0.0, 30.0, False),
+                             'Robot time (joint_states stamps), s, the arm is left to settle '
+                             'once it has arrived at a hold (within 0.2 rad, at or after the '
+                             "move's planned end), before averaging.", 0.0, 30.0, False),
     'identify.average_time': (0.5, 'double',
                               'Robot time, s, of joint_states averaged at each hold.',
                               0.01, 30.0, False),

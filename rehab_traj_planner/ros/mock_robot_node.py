@@ -31,6 +31,12 @@ It closes the loop for tests and the demo without hardware:
 The patient parameters are those of the planner (patient.PARAMETERS); they
 come from ``--params-file`` (a ``/**`` or ``mock_robot`` section), from
 ``patient_file`` (a planner parameter file) or from live parameter changes.
+They are the simulated patient's own, hidden from the planner: give the mock
+robot a tightness (``muscles.*``) unlike the planner's profile and the
+planner's ``~/identify`` measures it. The effort in ``joint_states`` is the
+torque the robot applies, positive in the joint's direction: holding a
+relaxed arm (``simulated_patient.capacity_scale`` 0) at rest it is the
+static holding torque tau_static = -tau_muscles of eq. (15).
 """
 
 import math

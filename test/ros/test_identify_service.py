@@ -64,7 +64,8 @@ def test_identify_recovers_the_hidden_patient_applies_it_and_plans_with_it(sessi
     planner, client, identify = start_loop(session, {
         **FLEXOR_TIGHTNESS.parameters, 'identify.apply': True,
         'identify.output_file': str(out), 'identify.holds_file': str(holds),
-        'identify.settle_time': 0.6})
+        'identify.settle_time': 0.6, 'identify.average_time': 0.2,
+        'identify.grid': [3, 3]})   # 9 holds (the default 16 cost CI twice the time)
     assert wait_until(lambda: client.count('joint_states') > 0, 10.0)
     response = client.call(identify, Trigger.Request(), timeout=240.0)
     assert response.success, response.message
@@ -82,13 +83,14 @@ def test_identify_recovers_the_hidden_patient_applies_it_and_plans_with_it(sessi
     assert status.level == DiagnosticStatus.OK, status.message
     assert float(values['muscles.l0_scale[2]']) == pytest.approx(0.92, rel=0.01)
     assert 0.0 < float(values['muscles.l0_scale[2].uncertainty']) < 0.01
-    assert int(values['holds']) == 16
+    assert int(values['holds']) == 9
     # The file is a complete profile; the holds are the measured ones.
     assert load_patient(out).parameters == patient.parameters
     q, tau = read_holds_csv(holds)
-    assert q.shape == (16, 2)
-    # At rest the effort is the holding torque of eq. (15) at the measured posture.
-    assert np.max(np.abs(tau - HIDDEN.muscles.static_torque(q))) < 0.03
+    assert q.shape == (9, 2)
+    # At rest the effort is the holding torque of eq. (15) at the measured posture, up to
+    # the inertia of what motion is left: |M qdd| ~ |M| w v_rest = 0.5 * 14 * 0.01 N m.
+    assert np.max(np.abs(tau - HIDDEN.muscles.static_torque(q))) < 0.1
     # Planning with it: the hidden patient's optimal reach.
     arm = patient.arm
     start, goal = (forward_kinematics(arm, np.array(POSTURES[p])) for p in ('S1', 'T3'))
