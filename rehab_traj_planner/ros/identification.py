@@ -30,7 +30,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -49,6 +49,7 @@ from std_srvs.srv import Trigger
 
 STATUS_NAME = 'rehab_traj_planner: identify'
 MOVE_STRETCH = (1.0, 1.5, 2.0, 3.0)   # duration multiples tried for a move between holds
+MAX_GRID = 10            # levels per joint of identify.grid
 REACH_TOLERANCE = 0.2   # rad; a hold measured further from its posture was never reached
 SATURATION = 0.999     # share of the robot torque limit at which an effort counts as saturated
 
@@ -67,7 +68,7 @@ IDENTIFY_PARAMETERS = {
                             'written to, for `python -m rehab_traj_planner identify`; empty '
                             'writes none.', -math.inf, math.inf, False),
     'identify.grid': ([4, 4], 'integer[]',
-                      'Hold postures: shoulder levels x elbow levels (2 or more each) of a grid '
+                      'Hold postures: shoulder levels x elbow levels (2..10 each) of a grid '
                       'over the range of motion, its outer levels 3 deg inside the bounds.',
                       -math.inf, math.inf, False),
     'identify.settle_time': (1.0, 'double',
@@ -127,8 +128,14 @@ class HoldIdentifier:
         node.create_subscription(JointState, 'joint_states', self._on_joint_state, qos,
                                  callback_group=MutuallyExclusiveCallbackGroup())
         self._diagnostics_pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # Reentrant, so that a second call while one runs is answered at once (busy).
         node.create_service(Trigger, '~/identify', self._on_identify,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+                            callback_group=ReentrantCallbackGroup())
+
+    @property
+    def busy(self):
+        """Tell whether an identification is driving the arm now."""
+        return self._busy.locked()
 
     def _on_joint_state(self, msg):
         with self._arrived:
@@ -235,7 +242,11 @@ class HoldIdentifier:
 
     def measure_holds(self, patient, settings, options):
         """Drive to each hold and measure it; return postures, torques and notes."""
-        postures = default_hold_postures(patient, options['identify.grid'])
+        grid = options['identify.grid']
+        if len(grid) != 2 or not all(2 <= n <= MAX_GRID for n in grid):
+            raise IdentifyError(f'identify.grid must be two level counts in 2..{MAX_GRID}, '
+                                f'got {list(grid)}')
+        postures = default_hold_postures(patient, grid)
         if self._node.count_subscribers('~/joint_trajectory') == 0:
             raise IdentifyError('nothing subscribes to ~/joint_trajectory: no robot to drive '
                                 'to the holds')

@@ -353,6 +353,8 @@ class PlannerNode(Node):
 
     def _resolve(self, request, patient, settings, joint_state):
         """Start and goal postures, duration and notes of a request, or RequestError."""
+        if self._identifier.busy:
+            raise RequestError('~/identify is driving the arm through its holds: plan after it')
         notes = {}
         start, goal = request.start, request.goal
         frame = settings.frame_id

@@ -108,6 +108,8 @@ def test_noisy_estimates_lie_within_their_stated_uncertainty_over_many_seeds():
 
 def test_noise_below_the_noise_floor_is_not_taken_for_a_muscle():
     result = identify(*synthetic_holds(FLEXOR_TIGHTNESS, NOISE, 4), NORMAL)
+    # The noise stretches a muscle the arm does not have a little; it is dropped, named.
+    assert any('below twice the residual noise' in w for w in result.warnings)
     assert result.identifiable.tolist() == [True, False, True, False, True, False]
     assert result.patient.muscles_enabled == FLEXOR_TIGHTNESS.muscles_enabled
     within = np.abs(result.values[[0, 2, 4]] - 0.9) / result.uncertainty[[0, 2, 4]]

@@ -67,7 +67,18 @@ def test_identify_recovers_the_hidden_patient_applies_it_and_plans_with_it(sessi
         'identify.settle_time': 0.6, 'identify.average_time': 0.2,
         'identify.grid': [3, 3]})   # 9 holds (the default 16 cost CI twice the time)
     assert wait_until(lambda: client.count('joint_states') > 0, 10.0)
-    response = client.call(identify, Trigger.Request(), timeout=240.0)
+    assert identify.wait_for_service(timeout_sec=10.0)
+    future = identify.call_async(Trigger.Request())
+    # While it drives the arm, the planner plans nothing else, and identifies once.
+    assert client.wait_for_count('trajectories', 1, 30.0)
+    refused = client.plan(None, tuple(forward_kinematics(HIDDEN.arm, np.array(POSTURES['T2']))))
+    assert len(refused.plan.poses) == 0
+    assert wait_until(lambda: '~/identify is driving the arm' in (
+        client.last('plan_status').message if client.count('plan_status') else ''), 5.0)
+    assert client.call(identify, Trigger.Request()).message == \
+        'an identification is already running'
+    assert wait_until(future.done, 240.0)
+    response = future.result()
     assert response.success, response.message
     assert 'muscles.l0_scale[0] (pectoralis major)' in response.message
     assert 'applied' in response.message and 'not applied' not in response.message
