@@ -9,7 +9,10 @@ import pytest
 from rehab_traj_planner.cli import main
 from rehab_traj_planner.model.muscles import PAPER_GEOMETRY, workspace_mean_lengths
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
-from rehab_traj_planner.paper import reproduce as rp
+from rehab_traj_planner.model.postures import PARTS
+from rehab_traj_planner.paper import claims as paper_claims, figures, tables
+from rehab_traj_planner.paper import results as paper_results
+from rehab_traj_planner.paper.claims import FAILS, HOLDS
 from scipy.signal import find_peaks
 
 PNG = b'\x89PNG\r\n\x1a\n'
@@ -26,7 +29,7 @@ def run(tmp_path_factory):
 @pytest.fixture(scope='module')
 def results():
     """Compute the quick-mode results once (for the claim tests)."""
-    return rp.compute(quick=True)
+    return paper_results.compute(quick=True)
 
 
 def _csv(path):
@@ -36,8 +39,8 @@ def _csv(path):
 
 def test_every_figure_is_a_png(run):
     out = run
-    assert len(rp.FIGURES) == 8
-    for name, _ in rp.FIGURES.values():
+    assert len(figures.FIGURES) == 8
+    for name, _ in figures.FIGURES.values():
         data = (out / name).read_bytes()
         assert data.startswith(PNG), name
         assert len(data) > 10_000, name
@@ -45,9 +48,9 @@ def test_every_figure_is_a_png(run):
 
 def test_every_table_exists_and_is_filled(run):
     out = run
-    l0 = _csv(out / rp.TABLES['l0'])
+    l0 = _csv(out / tables.TABLES['l0'])
     assert len(l0) == 6 and all(row['l0 normal, computed (m)'] for row in l0)
-    reaches = _csv(out / rp.TABLES['reaches'])
+    reaches = _csv(out / tables.TABLES['reaches'])
     assert len(reaches) == 18
     for row in reaches:
         for column in ('duration (s)', 'J fast (N^2 m^2 s)', 'J min-jerk line (N^2 m^2 s)',
@@ -58,71 +61,71 @@ def test_every_table_exists_and_is_filled(run):
     assert [(r['reach'], r['arm']) for r in gradient] == [('S1-T1', 'normal')]
     assert float(gradient[0]['J gradient (N^2 m^2 s)']) == \
         pytest.approx(float(gradient[0]['J fast (N^2 m^2 s)']), rel=1e-4)
-    claims = _csv(out / rp.TABLES['claims'])
-    assert len(claims) == len(rp.CLAIMS)
+    claims = _csv(out / tables.TABLES['claims'])
+    assert len(claims) == len(paper_claims.CLAIMS)
     for row in claims:
-        assert row['verdict'] in (rp.HOLDS, rp.FAILS)
+        assert row['verdict'] in (HOLDS, FAILS)
         assert row['claim'] and row['measured'] and row['how']
 
 
 def test_report_embeds_everything(run):
     out = run
     report = (out / 'report.md').read_text(encoding='utf-8')
-    for name, title in rp.FIGURES.values():
+    for name, title in figures.FIGURES.values():
         assert f'![{title}]({name})' in report
-    for name in rp.TABLES.values():
+    for name in tables.TABLES.values():
         assert f'({name})' in report
     assert 'tau_muscles = -(dl/dth)^T F(l)' in report      # the sign convention
     assert 'Table 2 is garbled' in report                   # an erratum
     assert 'Quick mode' in report
     assert '| Pectoralis major' in report or '| pectoralis major' in report
     assert report.count('| S1-T1 |') == 2                     # both arms in the reach table
-    for row in _csv(out / rp.TABLES['claims']):
+    for row in _csv(out / tables.TABLES['claims']):
         assert f"| {row['claim']} | " in report
 
 
 def test_l0_table_matches_table3(results):
-    rows = rp.l0_rows(results)
+    rows = tables.l0_rows(results)
     np.testing.assert_allclose([r['l0 normal, computed (m)'] for r in rows],
-                               rp.PAPER_L0_NORMAL, atol=6e-5)
+                               paper_results.PAPER_L0_NORMAL, atol=6e-5)
     np.testing.assert_allclose(results.l0_normal,
                                workspace_mean_lengths(PAPER_GEOMETRY, NORMAL.arm.length[0]))
 
 
 def test_peak_timing_claim_recomputed_independently(run, results):
     out = run
-    normal = [r for r in _csv(out / rp.TABLES['reaches']) if r['arm'] == 'normal']
+    normal = [r for r in _csv(out / tables.TABLES['reaches']) if r['arm'] == 'normal']
     speed = np.array([float(r['mean speed (m/s)']) for r in normal])
     peak = np.array([float(r['peak time (%)']) for r in normal])
     r = np.corrcoef(speed, peak)[0, 1]
-    claim = rp.claim_peak_timing(results)
+    claim = paper_claims.claim_peak_timing(results)
     assert claim['values']['r'] == pytest.approx(r, abs=5e-3)
     assert f"r(mean speed, peak time) = {claim['values']['r']:+.3f}" in claim['measured']
     slow = peak[speed < np.median(speed) - 1e-3]
     fast = peak[speed > np.median(speed) + 1e-3]
-    expected = rp.HOLDS if (r > 0 and slow.mean() < 50.0 < fast.mean()) else rp.FAILS
+    expected = HOLDS if (r > 0 and slow.mean() < 50.0 < fast.mean()) else FAILS
     assert claim['verdict'] == expected
 
 
 def test_double_peak_claim_recomputed_independently(results):
-    claim = rp.claim_double_peaks(results)
-    for start, goal in rp.PARTS['C']:
-        name = rp.reach_name(start, goal)
+    claim = paper_claims.claim_double_peaks(results)
+    for start, goal in PARTS['C']:
+        name = paper_results.reach_name(start, goal)
         v = results.reach('tightness', name).fast.speed
-        peaks, _ = find_peaks(v, prominence=rp.PEAK_PROMINENCE * v.max())
+        peaks, _ = find_peaks(v, prominence=paper_results.PEAK_PROMINENCE * v.max())
         assert claim['values']['counts'][name] == len(peaks)
-    double = sum(claim['values']['counts'][rp.reach_name(*r)] >= 2 for r in rp.PARTS['C'])
-    assert claim['verdict'] == (rp.HOLDS if double == 3 else rp.FAILS)
+    double = sum(claim['values']['counts'][paper_results.reach_name(*r)] >= 2 for r in PARTS['C'])
+    assert claim['verdict'] == (HOLDS if double == 3 else FAILS)
 
 
 def test_field_claim_reports_our_value(results):
-    claim = rp.claim_field_max(results)
+    claim = paper_claims.claim_field_max(results)
     th = np.stack(np.meshgrid(np.radians(np.arange(-20.0, 121.0)),
                               np.radians(np.arange(0.0, 136.0)), indexing='ij'), axis=-1)
     ours = FLEXOR_TIGHTNESS.muscles.static_field(th).max()
     assert claim['values']['max'] == pytest.approx(ours)
     assert f'maximum {ours:.2f} N m' in claim['measured']
-    assert claim['verdict'] == rp.FAILS                      # ~18.5 N m, not 4.8 N m
+    assert claim['verdict'] == FAILS                      # ~18.5 N m, not 4.8 N m
 
 
 def _with_metrics(results, arm, name, **changes):
@@ -137,36 +140,36 @@ def _with_metrics(results, arm, name, **changes):
 
 
 def test_claims_follow_the_data(results):
-    most = rp.claim_most_curved(results)
-    assert most['verdict'] == rp.HOLDS
+    most = paper_claims.claim_most_curved(results)
+    assert most['verdict'] == HOLDS
     straightened = _with_metrics(results, 'normal', 'S1-T3', nc=1.0, mxc=0.0, mdc=0.0, tc=0.0,
                                  w=0.0)
-    changed = rp.claim_most_curved(straightened)
-    assert changed['verdict'] == rp.FAILS
+    changed = paper_claims.claim_most_curved(straightened)
+    assert changed['verdict'] == FAILS
     assert changed['measured'] != most['measured']
 
-    timing = rp.claim_peak_timing(results)
+    timing = paper_claims.claim_peak_timing(results)
     late = _with_metrics(results, 'normal', 'S2-T1', peak_time_percent=99.0)
     later = _with_metrics(late, 'normal', 'S3-T2', peak_time_percent=99.0)
-    moved = rp.claim_peak_timing(later)
+    moved = paper_claims.claim_peak_timing(later)
     assert moved['values']['r'] < timing['values']['r']
-    assert moved['verdict'] == rp.FAILS
+    assert moved['verdict'] == FAILS
 
     field = copy.copy(results)
     field.field = dict(results.field)
-    field.field['value'] = results.field['value'] * (rp.PAPER_STATIC_FIELD_MAX /
+    field.field['value'] = results.field['value'] * (paper_results.PAPER_STATIC_FIELD_MAX /
                                                      results.field['value'].max())
-    assert rp.claim_field_max(field)['verdict'] == rp.HOLDS
+    assert paper_claims.claim_field_max(field)['verdict'] == HOLDS
 
-    curve = rp.claim_fig5(results)
-    right = rp.claim_fig5(_with_metrics(results, 'normal', 'S1-T1', w=0.02))
+    curve = paper_claims.claim_fig5(results)
+    right = paper_claims.claim_fig5(_with_metrics(results, 'normal', 'S1-T1', w=0.02))
     assert curve['verdict'] != right['verdict']
 
 
 def test_tightness_zone_claim_matches_its_parts(results):
-    claim = rp.claim_tightness_zones(results)
+    claim = paper_claims.claim_tightness_zones(results)
     zones = claim['values']['zones']
-    for name in rp.PAPER_NAMED_TIGHTNESS:
+    for name in paper_results.PAPER_NAMED_TIGHTNESS:
         z = zones[name]
         f1, f2 = z['field']
         v1, v2 = z['speed']
@@ -175,22 +178,23 @@ def test_tightness_zone_claim_matches_its_parts(results):
     plan = results.reach('tightness', 'S1-T3').fast
     first = plan.t < 0.5 * plan.duration
     assert zones['S1-T3']['speed'][0] == pytest.approx(plan.speed[first].mean(), rel=0.02)
-    assert claim['verdict'] == (rp.HOLDS if all(zones[n]['ok'] for n in
-                                                rp.PAPER_NAMED_TIGHTNESS) else rp.FAILS)
+    named = paper_results.PAPER_NAMED_TIGHTNESS
+    assert claim['verdict'] == (HOLDS if all(zones[n]['ok'] for n in named) else FAILS)
 
 
 def test_iteration_claim_reports_the_paper_like_weight(results):
-    claim = rp.claim_iterations(results)
+    claim = paper_claims.claim_iterations(results)
     assert results.weighted == {}                          # skipped in quick mode
-    assert f'w = {rp.ITERATIONS_WEIGHT:g} on the nine normal-arm reaches skipped' in \
+    assert f'w = {paper_results.ITERATIONS_WEIGHT:g} on the nine normal-arm reaches skipped' in \
         claim['measured']
     # Given runs at that weight (here the Fig. 5 runs, standing in), it reports their mean.
     runs = results.fig5['runs']
     weighted = copy.copy(results)
     weighted.weighted = {'S1-T1': runs[min(runs)], 'S2-T2': runs[max(runs)]}
-    claim = rp.claim_iterations(weighted)
+    claim = paper_claims.claim_iterations(weighted)
     mean = (runs[min(runs)].iterations + runs[max(runs)].iterations) / 2.0
     assert claim['values']['weighted_mean'] == mean
-    assert (f'At w = {rp.ITERATIONS_WEIGHT:g} the 2 normal-arm reaches take {mean:.0f} '
+    assert (f'At w = {paper_results.ITERATIONS_WEIGHT:g} the 2 normal-arm reaches take {mean:.0f} '
             'iterations on average') in claim['measured']
-    assert claim['verdict'] == rp.claim_iterations(results)['verdict']   # default w decides
+    # The default w decides the verdict.
+    assert claim['verdict'] == paper_claims.claim_iterations(results)['verdict']
