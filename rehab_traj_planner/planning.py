@@ -11,11 +11,14 @@ from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed, UnreachableError
 from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.gradient import solve_gradient
 from rehab_traj_planner.solvers.problem import COSTS, minimum_jerk_motion, ReachProblem
 
-SOLVERS = ('fast', 'gradient')
+SOLVER_FUNCTIONS = {'fast': solve_fast, 'gradient': solve_gradient}   # name -> JointSolution
+SOLVERS = tuple(SOLVER_FUNCTIONS)
 MAX_RATE = 10000.0
 ROM_SLACK = 1e-5   # rad (0.0006 deg) the solvers may overshoot the range between samples
+ROM_ROUND_OFF = 1e-12   # rad; a sample this close outside a bound is put on it, no more
 ENVELOPE_RATE = 1000.0   # Hz; the safety envelope is checked this densely
 
 
@@ -87,14 +90,14 @@ def _posture(value, name):
     return q
 
 
-def _check_envelope(patient, q, qd):
-    """Raise PlanningError if any sample leaves the range of motion or speed limit."""
+def _check_envelope(patient, q, qd, slack=ROM_SLACK):
+    """Raise PlanningError if any sample leaves the range of motion (by > slack) or speed limit."""
     joints = ('shoulder', 'elbow')
     for bound, sign, word in ((patient.rom_lower, -1.0, 'below'),
                               (patient.rom_upper, 1.0, 'above')):
         excess = sign * (q - bound)
         worst = np.unravel_index(np.argmax(excess), excess.shape)
-        if excess[worst] > ROM_SLACK:
+        if excess[worst] > slack:
             raise PlanningError(
                 f'the plan takes the {joints[worst[1]]} to {math.degrees(q[worst]):.1f} deg, '
                 f"{word} this patient's range {math.degrees(patient.rom_lower[worst[1]]):.0f}.."
@@ -162,11 +165,8 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
         evaluate, value, iterations, message = _jerk_solution(problem)
         history = []
     else:
-        if solver == 'fast':
-            solution = solve_fast(problem, check_times=t)
-        else:
-            from rehab_traj_planner.solvers.gradient import solve_gradient
-            solution = solve_gradient(problem)
+        options = {'check_times': t} if solver == 'fast' else {}
+        solution = SOLVER_FUNCTIONS[solver](problem, **options)
         if not solution.converged:
             raise PlanningError(f'the {solver} solver did not converge: {solution.message}')
         evaluate, value = solution.evaluate, solution.cost
@@ -178,8 +178,9 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     q, qd, qdd = evaluate(t)
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
-    _check_envelope(patient, q, qd)
-    q = np.clip(q, patient.rom_lower, patient.rom_upper)   # every sample inside, exactly
+    # The published samples: inside but for round-off, which alone is clipped away.
+    _check_envelope(patient, q, qd, slack=ROM_ROUND_OFF)
+    q = np.clip(q, patient.rom_lower, patient.rom_upper)
     tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
     hand = forward_kinematics(patient.arm, q)
     speed = hand_speed(patient.arm, q, qd)
