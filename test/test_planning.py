@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 from rehab_traj_planner import plan_reach, planning, PlanningError
-from rehab_traj_planner.model.patient import NORMAL, patient_from_parameters
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_profile
+from scipy.integrate import simpson
 
 JOINTS = ('shoulder', 'elbow')
 START = POSTURES['S2']      # (65, 90) deg, inside NORMAL's range
@@ -121,3 +122,13 @@ def test_only_round_off_is_clipped_at_a_published_sample(monkeypatch, joint, sid
     use_solver_double(monkeypatch, evaluate)
     with pytest.raises(PlanningError, match=JOINTS[joint]):
         plan_reach(START, goal, DURATION, rate=100.0)
+
+
+@pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS], ids=lambda p: p.name)
+def test_reported_torque_change_cost_is_the_integral_of_the_plans_torque_rate(patient):
+    # J = int |dtau/dt|^2 dt (Uno, Kawato & Suzuki 1989), with dtau/dt by central
+    # differences of the plan's own tau(t) and the integral by Simpson's rule.
+    plan = plan_reach(POSTURES['S1'], POSTURES['T2'], 0.83, patient, cost='torque_change')
+    t = np.linspace(0.0, plan.duration, 20001)
+    rate = np.gradient(plan.torque_at(t), t, axis=0, edge_order=2)
+    assert plan.cost == pytest.approx(simpson(np.sum(rate ** 2, axis=1), x=t), rel=1e-4)
