@@ -47,7 +47,7 @@ def momentum(q, qd, h=1.0):
 
 
 def lagrange_torque(q, qd, qdd, h=1e-5):
-    """tau = d/dt dT/dqd - dT/dq + B qd along the motion (q, qd, qdd), numerically."""
+    """Return tau = d/dt dT/dqd - dT/dq + B qd along the motion (q, qd, qdd), numerically."""
     q, qd, qdd = (np.asarray(v, dtype=float) for v in (q, qd, qdd))
     rate = (momentum(q + h * qd, qd + h * qdd) - momentum(q - h * qd, qd - h * qdd)) / (2 * h)
     force = np.array([(kinetic_energy(q + h * e, qd) - kinetic_energy(q - h * e, qd)) / (2 * h)
@@ -110,8 +110,8 @@ DE_LEVA = {'male': (1.741, (0.2817, 0.0271, 0.5772, 0.269), (0.2689, 0.0162, 0.4
                       (0.0780, 0.0056, 0.7474, 0.454), 0.0240)}
 
 
-@pytest.mark.parametrize('height, body_mass, sex', [(1.78, 80.0, 'male'),
-                                                     (1.62, 58.0, 'female')])
+@pytest.mark.parametrize('height, body_mass, sex',
+                         [(1.78, 80.0, 'male'), (1.62, 58.0, 'female')])
 def test_de_leva_link2_by_the_parallel_axis_theorem(height, body_mass, sex):
     stature, upper, forearm, hand, phalanx = DE_LEVA[sex]
     scale = height / stature

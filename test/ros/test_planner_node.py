@@ -104,10 +104,11 @@ def test_round_trip_of_all_nine_paper_reaches(session, patient):
         expected = plan_reach(POSTURES[start], POSTURES[goal], TABLE5_DURATIONS[start, goal],
                               patient)
         # The response: the hand path, one pose per sample, stamped from the start.
-        t, path = path_to_arrays(response.plan)
+        expected_ns = [round(float(v) * 1e9) for v in expected.t]
+        _, path = path_to_arrays(response.plan)
         assert response.plan.header.frame_id == 'shoulder'
-        np.testing.assert_allclose(t, expected.t, atol=1e-9)
-        np.testing.assert_allclose(path, expected.hand, atol=1e-6)
+        assert [stamp_nanoseconds(p.header.stamp) for p in response.plan.poses] == expected_ns
+        np.testing.assert_allclose(path, expected.hand, atol=1e-9)
         # The diagnostics: cost, solve time, iterations, duration, peak speed, assistance.
         assert float(values['cost']) == pytest.approx(expected.cost, rel=1e-6)
         assert float(values['duration']) == TABLE5_DURATIONS[start, goal]
@@ -126,9 +127,13 @@ def test_round_trip_of_all_nine_paper_reaches(session, patient):
         q_goal = hand_to_posture(patient.arm, hand(patient, goal), 'goal')
         np.testing.assert_allclose(q_goal, POSTURES[goal], atol=1e-12)
         assert check_planned_trajectory(msg, JOINTS, q_start, q_goal, patient) == []
-        _, q, qd, _, eff = joint_trajectory_to_arrays(msg, JOINTS)
+        assert [stamp_nanoseconds(p.time_from_start) for p in msg.points] == expected_ns
+        _, q, qd, qdd, eff = joint_trajectory_to_arrays(msg, JOINTS)
         np.testing.assert_allclose(q, expected.q, atol=1e-9)
+        np.testing.assert_allclose(qd, expected.qd, atol=1e-8)
+        np.testing.assert_allclose(qdd, expected.qdd, atol=1e-6)
         np.testing.assert_allclose(eff, effort, atol=1e-9)
+        assert list(msg.points[-1].velocities) == [0.0, 0.0]
         assert float(values['unmet_torque']) == 0.0
     assert rig.client.count('paths') >= 1
     assert rig.quiet()['plan_status'] == len(PAPER_REACHES)     # one status per request

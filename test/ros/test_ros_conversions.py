@@ -1,5 +1,6 @@
 """Message conversions and joint_trajectory_controller's acceptance rules."""
 
+import dataclasses
 import math
 
 from builtin_interfaces.msg import Duration
@@ -44,26 +45,73 @@ def _trajectory(n=3, joints=JOINTS):
     return msg
 
 
+def stamps_ns(stamps):
+    """Return the integer nanoseconds of builtin Duration/Time messages, written out here."""
+    return [stamp.sec * 1_000_000_000 + stamp.nanosec for stamp in stamps]
+
+
+def plan_ns(plan):
+    """Return the plan's sample times rounded to integer nanoseconds."""
+    return [round(float(t) * 1e9) for t in plan.t]
+
+
+@pytest.fixture(scope='module')
+def odd_plan():
+    """Plan a 0.787 s reach at 100 Hz: the last sample is 7 ms after the one before it."""
+    plan = plan_reach(POSTURES['S2'], POSTURES['T1'], 0.787, FLEXOR_TIGHTNESS, rate=100.0)
+    assert plan.t[-1] == 0.787 and plan.t[-2] == 0.78
+    return plan
+
+
 def test_planned_trajectory_passes_the_controller_and_the_planner_rules(plan):
     effort = robot_feedforward(plan.tau, FLEXOR_TIGHTNESS)
     msg = plan_to_joint_trajectory(plan, JOINTS, effort, plan.start, plan.goal)
     assert validate_trajectory_msg(msg, JOINTS) == []
     assert check_planned_trajectory(msg, JOINTS, plan.start, plan.goal, FLEXOR_TIGHTNESS) == []
     assert stamp_nanoseconds(msg.header.stamp) == 0
-    times = [stamp_nanoseconds(p.time_from_start) for p in msg.points]
-    assert times[0] == 0 and all(b > a for a, b in zip(times, times[1:]))
-    assert times[-1] == round(plan.duration * 1e9)
-    last = msg.points[-1]
-    assert list(last.positions) == [float(v) for v in plan.goal]
-    assert list(last.velocities) == [0.0, 0.0]
-    for point in msg.points:
-        assert len(point.positions) == len(point.velocities) == len(point.accelerations) == 2
-        assert len(point.effort) == 2
+
+
+@pytest.mark.parametrize('with_effort, cached', [(True, False), (False, False), (False, True)],
+                         ids=['effort', 'no_effort', 'cache_of_a_longer_plan'])
+def test_every_trajectory_point_is_the_plans_sample(plan, odd_plan, with_effort, cached):
+    cache = None
+    if cached:
+        cache = MessageCache()
+        plan_to_joint_trajectory(plan, JOINTS, np.ones((plan.t.size, 2)), cache=cache)
+    effort = robot_feedforward(odd_plan.tau, FLEXOR_TIGHTNESS) if with_effort else None
+    plan = odd_plan
+    msg = plan_to_joint_trajectory(plan, JOINTS, effort, plan.start, plan.goal, cache=cache)
+    assert len(msg.points) == plan.t.size
+    assert stamps_ns(p.time_from_start for p in msg.points) == plan_ns(plan)
+    assert stamps_ns([msg.points[-1].time_from_start]) == [787_000_000]
+    for i, point in enumerate(msg.points):
+        assert list(point.positions) == plan.q[i].tolist()
+        assert list(point.velocities) == plan.qd[i].tolist()
+        assert list(point.accelerations) == plan.qdd[i].tolist()
+        assert list(point.effort) == (effort[i].tolist() if with_effort else [])
+    assert list(msg.points[0].velocities) == [0.0, 0.0]
+    assert list(msg.points[-1].velocities) == [0.0, 0.0]
+    assert list(msg.points[-1].positions) == plan.goal.tolist()
+    # Read back, the arrays are the plan's, times to the nanosecond.
     t, q, qd, qdd, eff = joint_trajectory_to_arrays(msg, JOINTS)
-    np.testing.assert_allclose(t, plan.t, atol=1e-9)
-    np.testing.assert_allclose(q[1:-1], plan.q[1:-1])
-    np.testing.assert_allclose(qdd, plan.qdd)
-    np.testing.assert_allclose(eff, effort)
+    assert [round(v * 1e9) for v in t] == plan_ns(plan)
+    for got, want in ((q, plan.q), (qd, plan.qd), (qdd, plan.qdd), (eff, effort)):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_the_ends_are_at_rest_even_when_the_samples_are_not(odd_plan):
+    # The conversion promises rest at both ends itself, whatever the samples hold.
+    moving = dataclasses.replace(odd_plan, qd=odd_plan.qd + 1e-3)
+    msg = plan_to_joint_trajectory(moving, JOINTS, None)
+    assert list(msg.points[0].velocities) == [0.0, 0.0]
+    assert list(msg.points[-1].velocities) == [0.0, 0.0]
+    assert list(msg.points[1].velocities) == moving.qd[1].tolist()
+    assert validate_trajectory_msg(msg, JOINTS) == []
+    # An explicit start and goal replace the end positions, exactly.
+    start, goal = odd_plan.start + 1e-7, odd_plan.goal - 1e-7
+    msg = plan_to_joint_trajectory(odd_plan, JOINTS, None, start, goal)
+    assert list(msg.points[0].positions) == start.tolist()
+    assert list(msg.points[-1].positions) == goal.tolist()
 
 
 def test_without_effort_a_position_only_controller_accepts_it(plan):
@@ -159,13 +207,15 @@ def test_planner_rules_catch_what_the_controller_would_let_through(plan):
     assert 'positions leave the range of motion' in errors
 
 
-def test_hand_path_has_one_pose_per_sample_stamped_from_the_start(plan):
+def test_hand_path_has_one_pose_per_sample_stamped_from_the_start(odd_plan):
+    plan = odd_plan
     path = hand_path_to_path(plan.t, plan.hand, 'shoulder')
     assert path.header.frame_id == 'shoulder'
-    assert len(path.poses) == plan.t.size
+    assert stamps_ns(p.header.stamp for p in path.poses) == plan_ns(plan)
+    assert [[p.pose.position.x, p.pose.position.y] for p in path.poses] == plan.hand.tolist()
     t, hand = path_to_arrays(path)
-    np.testing.assert_allclose(t, plan.t, atol=1e-9)
-    np.testing.assert_allclose(hand, plan.hand)
+    assert [round(v * 1e9) for v in t] == plan_ns(plan)
+    np.testing.assert_array_equal(hand, plan.hand)
     assert all(p.header.frame_id == 'shoulder' for p in path.poses)
     assert all(p.pose.orientation.w == 1.0 and p.pose.position.z == 0.0 for p in path.poses)
 
