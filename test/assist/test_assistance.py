@@ -99,11 +99,15 @@ def test_the_robot_torque_limit_leaves_torque_unmet_on_a_tight_reach():
     robot = robot_feedforward(plan.tau, patient)
     shortfall = assistance_shortfall(plan.tau, patient, robot)
     assert shortfall and shortfall.robot_limited and shortfall.joint == 0
-    assert shortfall.peak[0] == pytest.approx(4.58, abs=0.01)
-    assert shortfall.peak[1] == pytest.approx(0.84, abs=0.01)
+    # At level 1 the patient gives up to the capacity c and the robot up to 2 N m more, so
+    # the peak unmet torque is max |tau| - c - 2 N m at each joint, where that is positive.
+    expected = np.maximum(np.max(np.abs(plan.tau), axis=0) - patient.voluntary_capacity - 2.0,
+                          0.0)
+    assert expected[0] > expected[1] > 0.0
+    np.testing.assert_allclose(shortfall.peak, expected, rtol=1e-12)
     assert shortfall.message == (
-        'the robot cannot supply 4.6 N m of the shoulder torque this reach needs (limit 2.0 '
-        'N m): give the reach more time or raise assistance.max_robot_torque')
+        f'the robot cannot supply {expected[0]:.1f} N m of the shoulder torque this reach '
+        'needs (limit 2.0 N m): give the reach more time or raise assistance.max_robot_torque')
     # More time, less torque: the same reach in 1.5 s leaves much less unmet.
     slow = plan_reach(POSTURES['S3'], POSTURES['T3'], 1.5, patient)
     assert assistance_shortfall(slow.tau, patient, robot_feedforward(slow.tau, patient)).peak[

@@ -160,17 +160,23 @@ def test_assistance_fades_once_the_patient_covers_the_need():
 
 def test_pure_emken_assistance_decays_by_the_forgetting_factor():
     # The profile expects no deficit (a large capacity): all assistance is learned.
-    # Once the patient manages alone, each trial keeps only f of it (plus g times a
-    # tiny error).
+    # Once the patient manages alone, each trial keeps only f of it, plus g times the
+    # error it caused.
     patient = patient_from_parameters({'assistance.voluntary_capacity': [200.0, 200.0]})
     plan = _plan(patient)
     weak, strong = 0.3 * NORMAL.voluntary_capacity, 1e6 * np.ones(2)
     rows = _trials(patient, plan, [weak] * 4 + [strong] * 5)
     assistance = rows[:, 1]
     assert assistance[0] == 0.0 and np.all(np.diff(assistance[:5]) > 0.0)
-    ratios = assistance[6:] / assistance[5:-1]
-    assert np.all(ratios < 1.0)
-    assert np.all(ratios > 0.5)
+    error = rows[:, 0]
+    assert np.all(np.diff(assistance[4:]) < 0.0)
+    # u_k+1 = f u_k + g e_k, so by the triangle inequality of the RMS norm
+    # rms u_k+1 >= f rms u_k - g rms e_k (the effort is u: no deficit, level 1). The
+    # error the surplus assistance causes works against it: rms u_k+1 < f rms u_k.
+    f, g = patient.forgetting_factor, patient.adaptation_gain
+    kept, before = assistance[5:], assistance[4:-1]
+    assert np.all(kept >= f * before - g * error[4:-1])
+    assert np.all(kept < f * before)
 
 
 def test_reset_drops_a_running_trial_and_holds_the_new_posture():

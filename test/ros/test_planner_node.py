@@ -418,16 +418,20 @@ def test_unmet_torque_is_published_with_a_warning(session):
     status, msg = rig.trial('S3', 'T3')
     values = diagnostic_values(status)
     # Published, but the clinician's engineer is told the robot cannot cover the need.
-    assert status.level == DiagnosticStatus.WARN
-    assert status.message.startswith(
-        'the robot cannot supply 4.6 N m of the shoulder torque this reach needs (limit 2.0 '
-        'N m): give the reach more time or raise assistance.max_robot_torque')
-    assert float(values['unmet_torque']) == pytest.approx(4.58, abs=0.01)
-    assert float(values['unmet_torque_shoulder']) == pytest.approx(4.58, abs=0.01)
-    assert float(values['unmet_torque_elbow']) == pytest.approx(0.84, abs=0.01)
-    assert validate_trajectory_msg(msg, JOINTS) == []
     patient = patient_from_parameters(limited)
     start, goal = (hand_to_posture(patient.arm, hand(patient, p)) for p in ('S3', 'T3'))
+    # At level 1 the patient gives up to the capacity c and the robot up to 2 N m more:
+    # max |tau| - c - 2 N m is left unmet.
+    tau = plan_reach(start, goal, TABLE5_DURATIONS['S3', 'T3'], patient).tau
+    unmet = np.max(np.abs(tau), axis=0) - patient.voluntary_capacity - 2.0
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message.startswith(
+        f'the robot cannot supply {unmet[0]:.1f} N m of the shoulder torque this reach needs '
+        '(limit 2.0 N m): give the reach more time or raise assistance.max_robot_torque')
+    assert float(values['unmet_torque']) == pytest.approx(unmet[0], abs=1e-6)
+    assert float(values['unmet_torque_shoulder']) == pytest.approx(unmet[0], abs=1e-6)
+    assert float(values['unmet_torque_elbow']) == pytest.approx(unmet[1], abs=1e-6)
+    assert validate_trajectory_msg(msg, JOINTS) == []
     assert check_planned_trajectory(msg, JOINTS, start, goal, patient) == []
     assert float(values['max_assist_torque']) == pytest.approx(2.0)
     # The robot's limit is enough for another reach: OK, nothing unmet.

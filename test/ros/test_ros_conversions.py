@@ -7,6 +7,7 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rehab_traj_planner import plan_reach
 from rehab_traj_planner.assist.assistance import robot_feedforward
@@ -17,7 +18,7 @@ from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.ros.conversions import (
     check_planned_trajectory, diagnostic_array, diagnostic_values, duration_msg,
     hand_path_to_path, joint_state_arrays, joint_trajectory_to_arrays, MessageCache,
-    path_to_arrays, patient_parameter_descriptors, plan_to_joint_trajectory,
+    path_to_arrays, declare_patient_parameters, plan_to_joint_trajectory,
     stamp_nanoseconds, tracking_error_from_msg, tracking_report_to_msg,
     tracking_set_point_from_msg, trial_report_to_msg, validate_trajectory_msg)
 from sensor_msgs.msg import JointState
@@ -270,16 +271,24 @@ def test_diagnostics_and_joint_states():
     assert stamp_nanoseconds(Duration(sec=2, nanosec=5)) == 2_000_000_005
 
 
-def test_every_patient_parameter_has_a_descriptor():
-    described = patient_parameter_descriptors()
-    assert [name for name, _, _ in described] == [spec.name for spec in PARAMETERS]
-    for (name, default, descriptor), spec in zip(described, PARAMETERS):
-        assert descriptor.description == spec.description
-        assert not descriptor.read_only
-        assert descriptor.type == Parameter(name, value=default).type_.value
-        if spec.kind == 'double' and math.isfinite(spec.minimum) and \
-                math.isfinite(spec.maximum):
-            (bounds,) = descriptor.floating_point_range
-            assert (bounds.from_value, bounds.to_value) == (spec.minimum, spec.maximum)
-        if spec.size:
-            assert f'exactly {spec.size} values' in descriptor.additional_constraints
+def test_declared_patient_parameters_enforce_their_types_and_ranges(session):
+    # What rclpy itself does with the descriptors, on a real node: a value out of a
+    # declared range or of the wrong type never reaches the planner's own validation.
+    node = Node('descriptor_test', context=session.context)
+    try:
+        declare_patient_parameters(node)
+        for spec in PARAMETERS:
+            assert node.describe_parameter(spec.name).description == spec.description
+            own = node.get_parameter(spec.name)
+            assert node.set_parameters([own])[0].successful, spec.name     # not read-only
+            wrong = 'x' if spec.kind != 'string' else 1.0
+            assert not node.set_parameters([Parameter(spec.name, value=wrong)])[0].successful
+            if spec.kind == 'double':
+                # rclpy accepts values within a relative 1e-6 of a bound.
+                for bound, side in ((spec.minimum, -1.0), (spec.maximum, 1.0)):
+                    value = bound + side * 1e-3 * max(1.0, abs(bound))
+                    if math.isfinite(value):
+                        result = node.set_parameters([Parameter(spec.name, value=value)])[0]
+                        assert not result.successful, (spec.name, value)
+    finally:
+        node.destroy_node()
