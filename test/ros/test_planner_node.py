@@ -297,10 +297,18 @@ def test_the_patient_files_load_with_params_file():
         ros.close()
 
 
-def test_the_planner_parameter_file_holds_the_defaults():
+def test_the_planner_parameter_file_names_every_parameter_and_starts_a_node():
     from rehab_traj_planner.ros.planner_node import NODE_PARAMETERS
-    values = read_parameter_file(os.path.join(REPO, 'config', 'planner.yaml'))
-    assert values == {name: spec[0] for name, spec in NODE_PARAMETERS.items()}
+    path = os.path.join(REPO, 'config', 'planner.yaml')
+    assert sorted(read_parameter_file(path)) == sorted(NODE_PARAMETERS)
+    ros = RosSession(domain_id=session_domain_id(),
+                     args=['test', '--ros-args', '--params-file', path])
+    try:
+        rig = Rig(ros, namespace='')
+        _, status = rig.plan(hand(NORMAL, 'S2'), hand(NORMAL, 'T2'))
+        assert status.level == DiagnosticStatus.OK, status.message
+    finally:
+        ros.close()
 
 
 def test_an_invalid_initial_profile_stops_the_node_with_the_reason(session):

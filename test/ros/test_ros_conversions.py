@@ -16,11 +16,11 @@ from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, PARAMETE
                                               patient_from_parameters)
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.ros.conversions import (
-    check_planned_trajectory, diagnostic_array, diagnostic_values, duration_msg,
-    hand_path_to_path, joint_state_arrays, joint_trajectory_to_arrays, MessageCache,
-    path_to_arrays, declare_patient_parameters, plan_to_joint_trajectory,
-    stamp_nanoseconds, tracking_error_from_msg, tracking_report_to_msg,
-    tracking_set_point_from_msg, trial_report_to_msg, validate_trajectory_msg)
+    check_planned_trajectory, declare_patient_parameters, diagnostic_array, diagnostic_values,
+    duration_msg, hand_path_to_path, joint_state_arrays, joint_trajectory_to_arrays,
+    MessageCache, path_to_arrays, plan_to_joint_trajectory, stamp_nanoseconds,
+    tracking_error_from_msg, tracking_report_to_msg, tracking_set_point_from_msg,
+    trial_report_to_msg, validate_trajectory_msg)
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
