@@ -178,9 +178,12 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     q, qd, qdd = evaluate(t)
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
-    # The published samples: inside but for round-off, which alone is clipped away.
+    # The published samples: inside but for round-off, which alone is put on the bound
+    # (no clip that could hide a larger excess from a test).
     _check_envelope(patient, q, qd, slack=ROM_ROUND_OFF)
-    q = np.clip(q, patient.rom_lower, patient.rom_upper)
+    lower, upper = patient.rom_lower, patient.rom_upper
+    q = np.where((q < lower) & (q >= lower - ROM_ROUND_OFF), lower, q)
+    q = np.where((q > upper) & (q <= upper + ROM_ROUND_OFF), upper, q)
     tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
     hand = forward_kinematics(patient.arm, q)
     speed = hand_speed(patient.arm, q, qd)
