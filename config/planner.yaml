@@ -15,3 +15,14 @@ rehab_traj_planner:
     cost: torque                     # torque | torque_change (fast only) | jerk (closed form)
     start_velocity_tolerance: 0.1    # rad/s: a joint_states start faster than this is moving
     adaptation_key_tolerance: 0.02   # rad: start/goal match for the trial-to-trial adaptation
+    # ~/identify (static holds -> passive muscles, ros/identification.py):
+    identify:
+      apply: false                   # true: the identified profile becomes these parameters
+      output_file: ''                # parameter file the identified profile is written to
+      holds_file: ''                 # CSV (th1_deg,th2_deg,tau1,tau2) of the measured holds
+      grid: [4, 4]                   # shoulder x elbow levels over the range of motion
+      settle_time: 1.0               # s of robot time after arriving at a hold
+      average_time: 0.5              # s of joint_states averaged per hold
+      rest_velocity: 0.01            # rad/s: every averaged state at most this fast
+      fit_f0: false                  # also fit F0 (else Table 3 / the profile's)
+      timeout: 30.0                  # s of wall clock to wait for one hold

@@ -298,9 +298,11 @@ def test_the_patient_files_load_with_params_file():
 
 
 def test_the_planner_parameter_file_names_every_parameter_and_starts_a_node():
+    from rehab_traj_planner.ros.identification import IDENTIFY_PARAMETERS
     from rehab_traj_planner.ros.planner_node import NODE_PARAMETERS
     path = os.path.join(REPO, 'config', 'planner.yaml')
-    assert sorted(read_parameter_file(path)) == sorted(NODE_PARAMETERS)
+    assert sorted(read_parameter_file(path)) == sorted({**NODE_PARAMETERS,
+                                                        **IDENTIFY_PARAMETERS})
     ros = RosSession(domain_id=session_domain_id(),
                      args=['test', '--ros-args', '--params-file', path])
     try:
