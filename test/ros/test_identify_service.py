@@ -15,9 +15,10 @@ from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.planning import plan_reach
 from rehab_traj_planner.ros.conversions import diagnostic_values, path_to_arrays
 from rehab_traj_planner.ros.harness import as_overrides, PlannerClient, wait_until
-from rehab_traj_planner.ros.identification import STATUS_NAME
+from rehab_traj_planner.ros.identification import joint_state_effort, STATUS_NAME
 from rehab_traj_planner.ros.mock_robot_node import MockRobotNode
 from rehab_traj_planner.ros.planner_node import PlannerNode
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 pytestmark = pytest.mark.ros
@@ -137,3 +138,40 @@ def test_a_profile_written_by_identify_loads_with_params_file(session, tmp_path)
         assert node.patient.arm.side == 'left' and node.patient.name == 'hidden'
     finally:
         node.destroy_node()
+
+
+def joint_state(position, effort=(0.0, 0.0), names=('elbow', 'shoulder')):
+    msg = JointState()
+    msg.name = list(names)
+    msg.position = [float(position[1]), float(position[0])]
+    msg.velocity = [0.0, 0.0]
+    msg.effort = [float(effort[1]), float(effort[0])] if effort is not None else []
+    return msg
+
+
+def test_effort_is_read_by_joint_name_and_its_absence_is_named():
+    assert joint_state_effort(joint_state((0.1, 0.2), (-1.5, 2.5)),
+                              ('shoulder', 'elbow')).tolist() == [-1.5, 2.5]
+    with pytest.raises(ValueError, match='joint_states carries no effort'):
+        joint_state_effort(joint_state((0.1, 0.2), None), ('shoulder', 'elbow'))
+
+
+def test_a_robot_that_never_moves_fails_the_hold_instead_of_measuring_it(session):
+    # joint_states keep coming, at rest where the arm started: the first hold is never
+    # reached, so nothing is averaged there and the profile stays.
+    planner, client, identify = start_loop(session, {
+        **FLEXOR_TIGHTNESS.parameters, 'identify.apply': True, 'identify.timeout': 1.0},
+        robot=False)
+    still = joint_state(np.radians([65.0, 90.0]), (1.0, 1.0))
+    publisher = client.create_publisher(JointState, 'joint_states', 10)
+
+    def publish():
+        still.header.stamp = client.get_clock().now().to_msg()
+        publisher.publish(still)
+    client.create_timer(0.02, publish)
+    assert wait_until(lambda: client.count('joint_states') > 0, 10.0)
+    response = client.call(identify, Trigger.Request(), timeout=30.0)
+    assert not response.success
+    assert 'hold 1 (-17, 3 deg): the arm did not reach it within 1 s' in response.message
+    assert planner.patient.parameters == FLEXOR_TIGHTNESS.parameters
+    assert client.count('trajectories') == 1      # the move to hold 1 was published
