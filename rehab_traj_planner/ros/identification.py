@@ -166,7 +166,27 @@ class HoldIdentifier:
         with self._arrived:
             return self._arrived.wait_for(found, timeout)
 
-    def _measure(self, target, earliest, options, joint_names):
+    def _not_reached(self, target, timeout, limit, joint_names):
+        """Say why the arm did not reach a hold: the robot's torque limit, or no motion."""
+        with self._arrived:
+            last = self._states[-1][1] if self._states else None
+        if last is None:
+            return f'no joint_states within {timeout:g} s'
+        q, _ = joint_state_arrays(last, joint_names)
+        where = (f'the arm stays at ({math.degrees(q[0]):.0f}, {math.degrees(q[1]):.0f}) deg, '
+                 f'{math.degrees(np.max(np.abs(q - target))):.0f} deg from it, after '
+                 f'{timeout:g} s')
+        try:
+            effort = joint_state_effort(last, joint_names)
+        except ValueError:
+            effort = np.zeros(2)
+        if np.any(np.abs(effort) >= limit):
+            return (f'{where}, the robot at its torque limit ({np.round(effort, 2).tolist()} '
+                    "N m): this patient's muscles need more to hold it; narrow the range of "
+                    'motion or identify.grid')
+        return f'{where}: is the robot executing ~/joint_trajectory?'
+
+    def _measure(self, target, earliest, options, joint_names, limit):
         """
         Wait for the arm at ``target``, let it settle, average position and effort.
 
@@ -185,8 +205,7 @@ class HoldIdentifier:
         try:
             arrival = self._first(at_target, timeout)
             if arrival is None:
-                raise IdentifyError(f'the arm did not reach it within {timeout:g} s: is the '
-                                    'robot executing ~/joint_trajectory?')
+                raise IdentifyError(self._not_reached(target, timeout, limit, joint_names))
             start = arrival[0] + int(options['identify.settle_time'] * 1e9)
             span = int(options['identify.average_time'] * 1e9)
             rest = options['identify.rest_velocity']
@@ -274,7 +293,7 @@ class HoldIdentifier:
             current = target
             try:
                 mean_q, mean_tau, count = self._measure(target, began + int(duration * 1e9),
-                                                        options, names)
+                                                        options, names, limit)
             except IdentifyError as err:
                 raise IdentifyError(f'{label}: {err}') from None
             if np.any(np.abs(mean_tau) >= limit):

@@ -156,13 +156,17 @@ def test_effort_is_read_by_joint_name_and_its_absence_is_named():
         joint_state_effort(joint_state((0.1, 0.2), None), ('shoulder', 'elbow'))
 
 
-def test_a_robot_that_never_moves_fails_the_hold_instead_of_measuring_it(session):
+@pytest.mark.parametrize('effort, why', [
+    ((1.0, 1.0), 'is the robot executing ~/joint_trajectory?'),
+    ((-15.0, -3.0), "the robot at its torque limit ([-15.0, -3.0] N m): this patient's "
+     'muscles need more to hold it')])
+def test_a_hold_never_reached_fails_with_where_the_arm_stays_and_why(session, effort, why):
     # joint_states keep coming, at rest where the arm started: the first hold is never
     # reached, so nothing is averaged there and the profile stays.
     planner, client, identify = start_loop(session, {
         **FLEXOR_TIGHTNESS.parameters, 'identify.apply': True, 'identify.timeout': 1.0},
         robot=False)
-    still = joint_state(np.radians([65.0, 90.0]), (1.0, 1.0))
+    still = joint_state(np.radians([65.0, 90.0]), effort)
     publisher = client.create_publisher(JointState, 'joint_states', 10)
 
     def publish():
@@ -172,6 +176,7 @@ def test_a_robot_that_never_moves_fails_the_hold_instead_of_measuring_it(session
     assert wait_until(lambda: client.count('joint_states') > 0, 10.0)
     response = client.call(identify, Trigger.Request(), timeout=30.0)
     assert not response.success
-    assert 'hold 1 (-17, 3 deg): the arm did not reach it within 1 s' in response.message
+    assert ('hold 1 (-17, 3 deg): the arm stays at (65, 90) deg, 87 deg from it, after 1 s'
+            in response.message) and why in response.message
     assert planner.patient.parameters == FLEXOR_TIGHTNESS.parameters
     assert client.count('trajectories') == 1      # the move to hold 1 was published
