@@ -6,32 +6,31 @@ The arm is fully actuated, so tau follows from q, qd, qdd by inverse dynamics
 (solvers.spline). J is integrated by Gauss-Legendre quadrature on each
 segment, split at the times where a muscle crosses l = l0, so the kink of
 eq. (12) is integrated exactly; the exact Hessian carries the moving split
-points' term. Limits are linear inequalities on the control points (convex
-hull: range of motion, excursion, speed) or nonlinear rows at check points
-(hand corridor), handled by a primal-dual interior-point method whose Newton
-systems stay banded.
+points' term. The limits are rows on the control points (solvers.limits:
+range of motion, excursion and speed by the convex hull, the hand corridor at
+check times), handled by Newton and a primal-dual interior point whose Newton
+systems stay banded (solvers.interior).
 """
 
-import functools
 import math
 import time
 
 import numpy as np
 from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, \
     inverse_dynamics_partials
-from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian, UnreachableError
+from rehab_traj_planner.model.kinematics import UnreachableError
 from rehab_traj_planner.model.muscles import passive_force
+from rehab_traj_planner.solvers.interior import DeadlineReached, Solver
+from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, LinearLimits
 from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
     minimum_jerk_profile
 from rehab_traj_planner.solvers.spline import BAND, gauss, greville, interpolate, LOCAL, \
-    QuinticPath, refinement, split, uniform, velocity_matrix, WIDTH
-from scipy.linalg.lapack import dpbtrf, dpbtrs
+    QuinticPath, refinement, split, uniform, WIDTH
 
 SEGMENT_TIME = 0.05       # s between knots
 MIN_SEGMENTS = 16
 MAX_SEGMENTS = 400
 NODES = 6                 # Gauss nodes per segment (or per piece between crossings)
-CORRIDOR_CHECKS = 8       # corridor check times per segment
 CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
 COARSENING = 4            # ... ranked on a knot vector this many times coarser
@@ -42,17 +41,12 @@ CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
-SPEED_MARGIN = 1e-9         # relative: the speed rows stay this far below the limit (round-off)
 TIME_LIMIT_MESSAGE = 'time limit reached'
 JOINTS = ('shoulder', 'elbow')
 
 
 class InfeasibleError(ValueError):
     """No path satisfies the problem's limits; the message names the binding limit."""
-
-
-class DeadlineReached(Exception):
-    """The caller's deadline passed between two iterations."""
 
 
 def default_segments(problem):
@@ -264,356 +258,6 @@ class TorqueCost:
         return self.path.problem.torque(q, qd, qdd)
 
 
-class _Rows:
-    """
-    Inequality rows g(x) <= b on the free variables, each with a few neighbouring entries.
-
-    ``cols`` (R, W) ascending and ``coefs`` (R, W) hold the Jacobian of g;
-    padding entries have coefficient 0.
-    """
-
-    def __len__(self):
-        return self.cols.shape[0]
-
-    def linearize(self, x):
-        """Refresh the Jacobian at x (linear rows keep theirs)."""
-
-    def direction(self, dx):
-        """Return G dx."""
-        return np.sum(self.coefs * dx[self.cols], axis=1)
-
-    def transpose(self, y):
-        """Return G^T y."""
-        return np.bincount(self.cols.ravel(), (self.coefs * y[:, None]).ravel(),
-                           minlength=self.size)
-
-    def add_weighted(self, band, sigma):
-        """Add G^T diag(sigma) G to an upper band matrix in place."""
-        width = self.cols.shape[1]
-        a, b = np.triu_indices(width)
-        rows = BAND + self.cols[:, a] - self.cols[:, b]
-        values = sigma[:, None] * self.coefs[:, a] * self.coefs[:, b]
-        values[:, a != b] *= np.where(self.cols[:, a] == self.cols[:, b], 0.0, 1.0)[:, a != b]
-        flat = rows * self.size + self.cols[:, b]
-        band += np.bincount(flat.ravel(), values.ravel(),
-                            minlength=band.size).reshape(band.shape)
-
-
-@functools.lru_cache(maxsize=64)
-def _polygon_rows(breaks, fixed):
-    """
-    Return the position and (unit-duration) velocity control polygons as local rows.
-
-    For each: cols (R, 6) and coefs (R, 6) on one joint's free control points,
-    and ends (R, 2), the weights of the fixed start and goal points. Rows of
-    fixed points only are constant (rest, or the end postures) and dropped.
-    """
-    count = len(breaks) - 1 + 5
-    out = []
-    for matrix in (np.eye(count), velocity_matrix(breaks, 1.0)):
-        free = matrix[:, fixed:count - fixed]
-        keep = np.any(free != 0.0, axis=1)
-        free, matrix = free[keep], matrix[keep]
-        first = np.minimum(np.argmax(free != 0.0, axis=1), max(free.shape[1] - WIDTH, 0))
-        cols = np.minimum(first[:, None] + np.arange(WIDTH), free.shape[1] - 1)
-        coefs = np.take_along_axis(free, cols, axis=1)
-        coefs[:, 1:] *= cols[:, 1:] != cols[:, :-1]
-        ends = np.column_stack((matrix[:, :fixed].sum(axis=1),
-                                matrix[:, count - fixed:].sum(axis=1)))
-        out.append((cols, coefs, ends))
-    return out
-
-
-class LinearLimits(_Rows):
-    """
-    The box and speed limits as linear rows on the free control points.
-
-    By the convex-hull property a path lies within the extremes of its control
-    polygon, and its velocity within those of the velocity spline's. (The
-    polygons after knot insertion would be closer to the curve, but their rows
-    outnumber the variables where a path rests on a bound: degenerate for the
-    interior point. Knots cut around the junctions serve instead.)
-    """
-
-    def __init__(self, path):
-        problem = path.problem
-        self.size = 2 * path.free
-        lower, upper = _box(problem)
-        vmax = problem.max_joint_velocity
-        position, velocity = _polygon_rows(path.breaks, path.fixed)
-        cols, coefs, bounds = [], [], []
-        for j in range(2):
-            speed = np.inf if vmax is None else vmax[j] * (1.0 - SPEED_MARGIN)
-            ends = np.array([problem.start[j], problem.goal[j]])
-            for (c, g, e), scale, low, high in ((position, 1.0, lower[j], upper[j]),
-                                                (velocity, 1.0 / problem.duration, -speed,
-                                                 speed)):
-                const = scale * (e @ ends)
-                for bound, sign in ((high, 1.0), (low, -1.0)):
-                    if np.isfinite(bound):
-                        cols.append(2 * c + j)
-                        coefs.append(sign * scale * g)
-                        bounds.append(sign * (bound - const))
-        self.cols = np.concatenate(cols) if cols else np.zeros((0, WIDTH), dtype=int)
-        self.coefs = np.concatenate(coefs) if cols else np.zeros((0, WIDTH))
-        self.bounds = np.concatenate(bounds) if cols else np.zeros(0)
-        # The segment a row's control points centre on (for refining where limits bind).
-        self.segment = np.clip(self.cols[:, 0] // 2 + path.fixed, 0, path.segments - 1)
-
-    def slack(self, x):
-        """Return b - G x."""
-        return self.bounds - np.sum(self.coefs * x[self.cols], axis=1)
-
-
-class CorridorLimits(_Rows):
-    """
-    |n . (hand - hand0)| <= r at check times: the hand within r of the start-goal line.
-
-    Rows at CORRIDOR_CHECKS times per segment, linearised (Gauss-Newton) each step.
-    """
-
-    def __init__(self, path):
-        problem = path.problem
-        self.path, self.size = path, 2 * path.free
-        self.radius = problem.hand_corridor
-        hand = forward_kinematics(problem.arm, np.stack((problem.start, problem.goal)))
-        along = hand[1] - hand[0]
-        self.origin = hand[0]
-        self.normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
-        n = path.segments
-        x = (np.arange(CORRIDOR_CHECKS) + 0.5) / CORRIDOR_CHECKS
-        self.seg = np.repeat(np.arange(n), CORRIDOR_CHECKS)
-        self.basis = path.basis(self.seg, np.tile(x, n), 1)[0]               # (c, 6)
-        local = 2 * self.seg[:, None] + np.arange(LOCAL) - 2 * path.fixed
-        self._inside = (local >= 0) & (local < self.size)
-        self.cols = np.tile(np.clip(local, 0, self.size - 1), (2, 1))
-        self.coefs = np.zeros(self.cols.shape)
-        self.segment = np.tile(self.seg, 2)
-
-    def _distance(self, x):
-        p = self.path.full(x)
-        q = self.path.values(p, self.seg, [self.basis])[0]
-        return q, (forward_kinematics(self.path.problem.arm, q) - self.origin) @ self.normal
-
-    def slack(self, x):
-        """Return r - d and r + d at the check times."""
-        _, d = self._distance(x)
-        return np.concatenate((self.radius - d, self.radius + d))
-
-    def linearize(self, x):
-        """dd/dP_local = n^T J_hand(q) B."""
-        q, _ = self._distance(x)
-        grad = np.einsum('i,nij->nj', self.normal, jacobian(self.path.problem.arm, q))
-        local = (self.basis[:, :, None] * grad[:, None, :]).reshape(-1, LOCAL) * self._inside
-        self.coefs = np.concatenate((local, -local))
-
-
-class _Limits:
-    """All inequality rows of a problem, stacked: slack(x) = b - g(x) > 0 inside."""
-
-    def __init__(self, sets):
-        self.sets = [part for part in sets if len(part)]
-        self.sizes = [len(part) for part in self.sets]
-
-    def __len__(self):
-        return sum(self.sizes)
-
-    def _split(self, y):
-        return np.split(y, np.cumsum(self.sizes)[:-1])
-
-    def slack(self, x):
-        return np.concatenate([part.slack(x) for part in self.sets]) if self.sets \
-            else np.zeros(0)
-
-    def strict(self, x):
-        return all(np.all(part.slack(x) > 0.0) for part in self.sets)
-
-    def linearize(self, x):
-        for part in self.sets:
-            part.linearize(x)
-
-    def direction(self, dx):
-        return np.concatenate([part.direction(dx) for part in self.sets])
-
-    def transpose(self, y):
-        return sum(part.transpose(v) for part, v in zip(self.sets, self._split(y)))
-
-    def add_weighted(self, band, sigma):
-        for part, v in zip(self.sets, self._split(sigma)):
-            part.add_weighted(band, v)
-
-    def binding(self, x, segments, tol=1e-6):
-        """Return a bool per segment: some row there has slack below tol (it binds)."""
-        out = np.zeros(segments, dtype=bool)
-        for part in self.sets:
-            out[part.segment[part.slack(x) < tol]] = True
-        return out
-
-
-def _box(problem):
-    """Return per-joint lower and upper bounds: the range of motion and the excursion limit."""
-    lower, upper = problem.rom_lower.copy(), problem.rom_upper.copy()
-    if problem.max_excursion > 0.0:
-        lo = np.minimum(problem.start, problem.goal) - problem.max_excursion
-        hi = np.maximum(problem.start, problem.goal) + problem.max_excursion
-        lower, upper = np.maximum(lower, lo), np.minimum(upper, hi)
-    return lower, upper
-
-
-def _solve_band(band, rhs):
-    """Return the solution of a banded SPD system (LAPACK pbtrf/pbtrs), or None if not PD."""
-    factor, info = dpbtrf(band, lower=0)
-    if info != 0:
-        return None
-    step, info = dpbtrs(factor, rhs, lower=0)
-    return step if info == 0 and np.all(np.isfinite(step)) else None
-
-
-def _direction(cost_terms, sigma_band, rhs):
-    """Newton direction: the exact Hessian if positive definite, else Gauss-Newton, else damped."""
-    hess, gauss_newton = cost_terms[2], cost_terms[3]
-    extra = 0.0 if sigma_band is None else sigma_band
-    step = _solve_band(hess + extra, rhs)
-    if step is not None:
-        return step
-    band = gauss_newton() + extra
-    step = _solve_band(band, rhs)
-    if step is not None:
-        return step
-    shift = 1e-10 * max(np.max(np.abs(band[BAND])), 1e-300)
-    for _ in range(12):
-        damped = band.copy()
-        damped[BAND] += shift
-        step = _solve_band(damped, rhs)
-        if step is not None:
-            return step
-        shift *= 10.0
-    return None
-
-
-class _Solver:
-    """Newton while the limits hold, then a primal-dual interior point on them."""
-
-    def __init__(self, cost, limits, deadline, tol, max_iterations):
-        self.cost, self.limits = cost, limits
-        self.deadline, self.tol = deadline, tol
-        self.max_iterations = max_iterations
-        self.iterations = 0
-        self.history = []
-        self.mu_start = 1e-3       # initial barrier weight, relative to J / rows
-
-    def _tick(self, value):
-        self.history.append({'iteration': self.iterations, 'cost': value})
-        self.iterations += 1
-        if self.deadline is not None and time.perf_counter() > self.deadline:
-            raise DeadlineReached
-
-    def solve(self, x):
-        """Minimise from a strictly feasible x; return x, J, ok, message."""
-        x, value, ok, message, inside = self._newton(x)
-        if inside is not None:
-            x, value, ok, message = self._interior(inside)
-        self.last = (value, ok)
-        return x, value, ok, message
-
-    def _newton(self, x):
-        """
-        Newton with Armijo backtracking while no limit binds.
-
-        Returns x, J, ok, message and, if a step would cross a limit, the last
-        strictly feasible iterate to hand to the interior point (else None).
-        """
-        terms = self.cost(x)
-        for _ in range(self.max_iterations):
-            value, grad = terms[0], terms[1]
-            self._tick(value)
-            step = _direction(terms, None, -grad)
-            if step is None or not np.isfinite(value):
-                return x, value, False, 'no descent direction', None
-            slope = float(grad @ step)
-            if -slope <= self.tol * max(value, 1e-300):
-                return x, value, True, 'converged', None
-            alpha = 1.0
-            while True:
-                trial = x + alpha * step
-                if not self.limits.strict(trial):
-                    return x, value, False, '', x
-                candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
-                if np.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
-                    break
-                alpha *= 0.5
-                if alpha < 1e-8:
-                    if -slope <= 1e3 * self.tol * value:   # at the quadrature's noise floor
-                        return x, value, True, 'converged', None
-                    return x, value, False, 'line search failed', None
-            x = trial
-            terms = candidate if candidate[1] is not None else self.cost(x)
-        return x, terms[0], False, 'iteration limit reached', None
-
-    def _interior(self, x):
-        """
-        Primal-dual barrier method for g(x) <= b from a strictly feasible x.
-
-        Newton on J - mu sum log s with the primal-dual weights lambda / s
-        (banded: each row touches neighbouring control points only), Armijo
-        on the barrier function, fraction to the boundary 0.995, and mu cut
-        superlinearly once the barrier problem is nearly solved.
-        """
-        lim = self.limits
-        m = len(lim)
-        terms = self.cost(x)
-        scale = max(terms[0], 1e-300) / m
-        mu_final = 1e-10 * scale
-        mu = max(self.mu_start * scale, mu_final)
-        s = lim.slack(x)
-        lam = mu / s
-        for _ in range(self.max_iterations):
-            value, grad = terms[0], terms[1]
-            self._tick(value)
-            lim.linearize(x)
-            sigma = np.maximum(lam, mu / s) / s      # never below the primal barrier curvature
-            sigma_band = np.zeros_like(terms[2])
-            lim.add_weighted(sigma_band, sigma)
-            barrier_grad = grad + lim.transpose(mu / s)
-            step = _direction(terms, sigma_band, -barrier_grad)
-            if step is None or not np.isfinite(value):
-                return x, value, False, 'no descent direction'
-            ds = -lim.direction(step)
-            slope = float(barrier_grad @ step)
-            if -slope <= self.tol * value:
-                if mu <= mu_final:
-                    return x, value, True, 'converged'
-                mu = max(mu_final, min(0.1 * mu, (mu / scale) ** 1.5 * scale))
-                continue
-            shrink = ds < 0.0
-            alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
-            phi = value - mu * np.sum(np.log(s))
-            first = True
-            while True:
-                trial = x + alpha * step
-                s_trial = lim.slack(trial)
-                if np.all(s_trial > 0.0):
-                    candidate = self.cost(trial, 2 if first else 0)
-                    first = False
-                    merit = candidate[0] - mu * np.sum(np.log(s_trial))
-                    if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
-                        break
-                alpha *= 0.5
-                if alpha < 1e-10:
-                    if -slope <= 1e3 * self.tol * value and mu <= mu_final:
-                        return x, value, True, 'converged'
-                    return x, value, False, 'line search failed'
-            dlam = mu / s - lam - sigma * ds
-            neg = dlam < 0.0
-            alpha_d = min(1.0, 0.995 * np.min(-lam[neg] / dlam[neg])) if np.any(neg) else 1.0
-            lam = lam + alpha_d * dlam
-            x, s = trial, s_trial
-            terms = candidate if candidate[1] is not None else self.cost(x)
-            if -slope <= 10.0 * m * mu:
-                mu = max(mu_final, min(0.2 * mu, (mu / scale) ** 1.5 * scale))
-        return x, terms[0], False, 'iteration limit reached'
-
-
 def _joint_guess(path):
     """Joint-space minimum-jerk control points (eq. 21's profile at the Greville abscissae)."""
     problem = path.problem
@@ -650,7 +294,7 @@ def _hand_guess(path):
 def _park_guess(path):
     """Move to the posture of least static torque inside the box, rest there, move on."""
     problem = path.problem
-    lower, upper = _box(problem)
+    lower, upper = box(problem)
     lower = np.where(np.isfinite(lower), lower, np.minimum(problem.start, problem.goal) - 1.0)
     upper = np.where(np.isfinite(upper), upper, np.maximum(problem.start, problem.goal) + 1.0)
     grid = np.stack(np.meshgrid(np.linspace(lower[0], upper[0], 15),
@@ -680,7 +324,7 @@ def _off_the_faces(path, x, share):
     share > 0 blends them that far toward the box centre (a start the barrier
     can move from), share 0 only clips them a hair inside.
     """
-    lower, upper = _box(path.problem)
+    lower, upper = box(path.problem)
     finite = np.isfinite(lower) & np.isfinite(upper)
     width = np.where(finite, upper - lower, 1.0)
     centre = np.where(finite, 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0)),
@@ -737,7 +381,7 @@ class _Attempt:
         sets = [LinearLimits(path)]
         if problem.hand_corridor > 0.0:
             sets.append(CorridorLimits(path))
-        self.limits = _Limits(sets)
+        self.limits = Limits(sets)
         candidates = [_hand_guess(path)] if problem.hand_corridor > 0.0 else \
             [_joint_guess(path), _cruise_guess(path)]
         self.anchor = None
@@ -837,7 +481,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     if ratio > 1:
         segments = ratio * math.ceil(segments / ratio)
     fine = _Attempt(problem, uniform(segments))
-    solver = _Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
+    solver = Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
     try:
         start = fine.anchor
         if initial is not None:
@@ -846,7 +490,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
         if several:
             # Rank the guesses on a coarser nested knot vector, refine the best exactly.
             coarse = _Attempt(problem, uniform(segments // ratio)) if ratio > 1 else fine
-            trial = _Solver(coarse.cost, coarse.limits, deadline, tol, COARSE_ITERATIONS)
+            trial = Solver(coarse.cost, coarse.limits, deadline, tol, COARSE_ITERATIONS)
             best = None
             for guess in coarse.guesses(True):
                 x, value, _, _ = trial.solve(guess)

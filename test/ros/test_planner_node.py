@@ -104,10 +104,11 @@ def test_round_trip_of_all_nine_paper_reaches(session, patient):
         expected = plan_reach(POSTURES[start], POSTURES[goal], TABLE5_DURATIONS[start, goal],
                               patient)
         # The response: the hand path, one pose per sample, stamped from the start.
-        t, path = path_to_arrays(response.plan)
+        expected_ns = [round(float(v) * 1e9) for v in expected.t]
+        _, path = path_to_arrays(response.plan)
         assert response.plan.header.frame_id == 'shoulder'
-        np.testing.assert_allclose(t, expected.t, atol=1e-9)
-        np.testing.assert_allclose(path, expected.hand, atol=1e-6)
+        assert [stamp_nanoseconds(p.header.stamp) for p in response.plan.poses] == expected_ns
+        np.testing.assert_allclose(path, expected.hand, atol=1e-9)
         # The diagnostics: cost, solve time, iterations, duration, peak speed, assistance.
         assert float(values['cost']) == pytest.approx(expected.cost, rel=1e-6)
         assert float(values['duration']) == TABLE5_DURATIONS[start, goal]
@@ -126,9 +127,13 @@ def test_round_trip_of_all_nine_paper_reaches(session, patient):
         q_goal = hand_to_posture(patient.arm, hand(patient, goal), 'goal')
         np.testing.assert_allclose(q_goal, POSTURES[goal], atol=1e-12)
         assert check_planned_trajectory(msg, JOINTS, q_start, q_goal, patient) == []
-        _, q, qd, _, eff = joint_trajectory_to_arrays(msg, JOINTS)
+        assert [stamp_nanoseconds(p.time_from_start) for p in msg.points] == expected_ns
+        _, q, qd, qdd, eff = joint_trajectory_to_arrays(msg, JOINTS)
         np.testing.assert_allclose(q, expected.q, atol=1e-9)
+        np.testing.assert_allclose(qd, expected.qd, atol=1e-8)
+        np.testing.assert_allclose(qdd, expected.qdd, atol=1e-6)
         np.testing.assert_allclose(eff, effort, atol=1e-9)
+        assert list(msg.points[-1].velocities) == [0.0, 0.0]
         assert float(values['unmet_torque']) == 0.0
     assert rig.client.count('paths') >= 1
     assert rig.quiet()['plan_status'] == len(PAPER_REACHES)     # one status per request
@@ -292,10 +297,20 @@ def test_the_patient_files_load_with_params_file():
         ros.close()
 
 
-def test_the_planner_parameter_file_holds_the_defaults():
+def test_the_planner_parameter_file_names_every_parameter_and_starts_a_node():
+    from rehab_traj_planner.ros.identification import IDENTIFY_PARAMETERS
     from rehab_traj_planner.ros.planner_node import NODE_PARAMETERS
-    values = read_parameter_file(os.path.join(REPO, 'config', 'planner.yaml'))
-    assert values == {name: spec[0] for name, spec in NODE_PARAMETERS.items()}
+    path = os.path.join(REPO, 'config', 'planner.yaml')
+    assert sorted(read_parameter_file(path)) == sorted({**NODE_PARAMETERS,
+                                                        **IDENTIFY_PARAMETERS})
+    ros = RosSession(domain_id=session_domain_id(),
+                     args=['test', '--ros-args', '--params-file', path])
+    try:
+        rig = Rig(ros, namespace='')
+        _, status = rig.plan(hand(NORMAL, 'S2'), hand(NORMAL, 'T2'))
+        assert status.level == DiagnosticStatus.OK, status.message
+    finally:
+        ros.close()
 
 
 def test_an_invalid_initial_profile_stops_the_node_with_the_reason(session):
@@ -413,16 +428,20 @@ def test_unmet_torque_is_published_with_a_warning(session):
     status, msg = rig.trial('S3', 'T3')
     values = diagnostic_values(status)
     # Published, but the clinician's engineer is told the robot cannot cover the need.
-    assert status.level == DiagnosticStatus.WARN
-    assert status.message.startswith(
-        'the robot cannot supply 4.6 N m of the shoulder torque this reach needs (limit 2.0 '
-        'N m): give the reach more time or raise assistance.max_robot_torque')
-    assert float(values['unmet_torque']) == pytest.approx(4.58, abs=0.01)
-    assert float(values['unmet_torque_shoulder']) == pytest.approx(4.58, abs=0.01)
-    assert float(values['unmet_torque_elbow']) == pytest.approx(0.84, abs=0.01)
-    assert validate_trajectory_msg(msg, JOINTS) == []
     patient = patient_from_parameters(limited)
     start, goal = (hand_to_posture(patient.arm, hand(patient, p)) for p in ('S3', 'T3'))
+    # At level 1 the patient gives up to the capacity c and the robot up to 2 N m more:
+    # max |tau| - c - 2 N m is left unmet.
+    tau = plan_reach(start, goal, TABLE5_DURATIONS['S3', 'T3'], patient).tau
+    unmet = np.max(np.abs(tau), axis=0) - patient.voluntary_capacity - 2.0
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message.startswith(
+        f'the robot cannot supply {unmet[0]:.1f} N m of the shoulder torque this reach needs '
+        '(limit 2.0 N m): give the reach more time or raise assistance.max_robot_torque')
+    assert float(values['unmet_torque']) == pytest.approx(unmet[0], abs=1e-6)
+    assert float(values['unmet_torque_shoulder']) == pytest.approx(unmet[0], abs=1e-6)
+    assert float(values['unmet_torque_elbow']) == pytest.approx(unmet[1], abs=1e-6)
+    assert validate_trajectory_msg(msg, JOINTS) == []
     assert check_planned_trajectory(msg, JOINTS, start, goal, patient) == []
     assert float(values['max_assist_torque']) == pytest.approx(2.0)
     # The robot's limit is enough for another reach: OK, nothing unmet.

@@ -1,0 +1,170 @@
+"""
+Newton while no limit binds, then a primal-dual interior point on the limits (banded).
+
+Minimises a cost (J, gradient, banded Hessian, Gauss-Newton on demand) over
+rows g(x) <= b from solvers.limits; a deadline is checked between iterations.
+"""
+
+import time
+
+import numpy as np
+from rehab_traj_planner.solvers.spline import BAND
+from scipy.linalg.lapack import dpbtrf, dpbtrs
+
+
+class DeadlineReached(Exception):
+    """The caller's deadline passed between two iterations."""
+
+
+def _solve_band(band, rhs):
+    """Return the solution of a banded SPD system (LAPACK pbtrf/pbtrs), or None if not PD."""
+    factor, info = dpbtrf(band, lower=0)
+    if info != 0:
+        return None
+    step, info = dpbtrs(factor, rhs, lower=0)
+    return step if info == 0 and np.all(np.isfinite(step)) else None
+
+
+def _direction(cost_terms, sigma_band, rhs):
+    """Newton direction: the exact Hessian if positive definite, else Gauss-Newton, else damped."""
+    hess, gauss_newton = cost_terms[2], cost_terms[3]
+    extra = 0.0 if sigma_band is None else sigma_band
+    step = _solve_band(hess + extra, rhs)
+    if step is not None:
+        return step
+    band = gauss_newton() + extra
+    step = _solve_band(band, rhs)
+    if step is not None:
+        return step
+    shift = 1e-10 * max(np.max(np.abs(band[BAND])), 1e-300)
+    for _ in range(12):
+        damped = band.copy()
+        damped[BAND] += shift
+        step = _solve_band(damped, rhs)
+        if step is not None:
+            return step
+        shift *= 10.0
+    return None
+
+
+class Solver:
+    """Newton while the limits hold, then a primal-dual interior point on them."""
+
+    def __init__(self, cost, limits, deadline, tol, max_iterations):
+        self.cost, self.limits = cost, limits
+        self.deadline, self.tol = deadline, tol
+        self.max_iterations = max_iterations
+        self.iterations = 0
+        self.history = []
+        self.mu_start = 1e-3       # initial barrier weight, relative to J / rows
+
+    def _tick(self, value):
+        self.history.append({'iteration': self.iterations, 'cost': value})
+        self.iterations += 1
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            raise DeadlineReached
+
+    def solve(self, x):
+        """Minimise from a strictly feasible x; return x, J, ok, message."""
+        x, value, ok, message, inside = self._newton(x)
+        if inside is not None:
+            x, value, ok, message = self._interior(inside)
+        self.last = (value, ok)
+        return x, value, ok, message
+
+    def _newton(self, x):
+        """
+        Newton with Armijo backtracking while no limit binds.
+
+        Returns x, J, ok, message and, if a step would cross a limit, the last
+        strictly feasible iterate to hand to the interior point (else None).
+        """
+        terms = self.cost(x)
+        for _ in range(self.max_iterations):
+            value, grad = terms[0], terms[1]
+            self._tick(value)
+            step = _direction(terms, None, -grad)
+            if step is None or not np.isfinite(value):
+                return x, value, False, 'no descent direction', None
+            slope = float(grad @ step)
+            if -slope <= self.tol * max(value, 1e-300):
+                return x, value, True, 'converged', None
+            alpha = 1.0
+            while True:
+                trial = x + alpha * step
+                if not self.limits.strict(trial):
+                    return x, value, False, '', x
+                candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
+                if np.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
+                    break
+                alpha *= 0.5
+                if alpha < 1e-8:
+                    if -slope <= 1e3 * self.tol * value:   # at the quadrature's noise floor
+                        return x, value, True, 'converged', None
+                    return x, value, False, 'line search failed', None
+            x = trial
+            terms = candidate if candidate[1] is not None else self.cost(x)
+        return x, terms[0], False, 'iteration limit reached', None
+
+    def _interior(self, x):
+        """
+        Primal-dual barrier method for g(x) <= b from a strictly feasible x.
+
+        Newton on J - mu sum log s with the primal-dual weights lambda / s
+        (banded: each row touches neighbouring control points only), Armijo
+        on the barrier function, fraction to the boundary 0.995, and mu cut
+        superlinearly once the barrier problem is nearly solved.
+        """
+        lim = self.limits
+        m = len(lim)
+        terms = self.cost(x)
+        scale = max(terms[0], 1e-300) / m
+        mu_final = 1e-10 * scale
+        mu = max(self.mu_start * scale, mu_final)
+        s = lim.slack(x)
+        lam = mu / s
+        for _ in range(self.max_iterations):
+            value, grad = terms[0], terms[1]
+            self._tick(value)
+            lim.linearize(x)
+            sigma = np.maximum(lam, mu / s) / s      # never below the primal barrier curvature
+            sigma_band = np.zeros_like(terms[2])
+            lim.add_weighted(sigma_band, sigma)
+            barrier_grad = grad + lim.transpose(mu / s)
+            step = _direction(terms, sigma_band, -barrier_grad)
+            if step is None or not np.isfinite(value):
+                return x, value, False, 'no descent direction'
+            ds = -lim.direction(step)
+            slope = float(barrier_grad @ step)
+            if -slope <= self.tol * value:
+                if mu <= mu_final:
+                    return x, value, True, 'converged'
+                mu = max(mu_final, min(0.1 * mu, (mu / scale) ** 1.5 * scale))
+                continue
+            shrink = ds < 0.0
+            alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
+            phi = value - mu * np.sum(np.log(s))
+            first = True
+            while True:
+                trial = x + alpha * step
+                s_trial = lim.slack(trial)
+                if np.all(s_trial > 0.0):
+                    candidate = self.cost(trial, 2 if first else 0)
+                    first = False
+                    merit = candidate[0] - mu * np.sum(np.log(s_trial))
+                    if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
+                        break
+                alpha *= 0.5
+                if alpha < 1e-10:
+                    if -slope <= 1e3 * self.tol * value and mu <= mu_final:
+                        return x, value, True, 'converged'
+                    return x, value, False, 'line search failed'
+            dlam = mu / s - lam - sigma * ds
+            neg = dlam < 0.0
+            alpha_d = min(1.0, 0.995 * np.min(-lam[neg] / dlam[neg])) if np.any(neg) else 1.0
+            lam = lam + alpha_d * dlam
+            x, s = trial, s_trial
+            terms = candidate if candidate[1] is not None else self.cost(x)
+            if -slope <= 10.0 * m * mu:
+                mu = max(mu_final, min(0.2 * mu, (mu / scale) ** 1.5 * scale))
+        return x, terms[0], False, 'iteration limit reached'
