@@ -387,8 +387,8 @@ class _Attempt:
         self.anchor = None
         for guess in candidates:
             if guess is not None:
-                for x in [guess] + [_off_the_faces(path, guess, share)
-                                    for share in (0.05, 0.01, 0.0)]:
+                for share in (None, 0.05, 0.01, 0.0):
+                    x = guess if share is None else _off_the_faces(path, guess, share)
                     if self.limits.strict(x):
                         self.anchor = x
                         break
