@@ -1,0 +1,252 @@
+"""
+Clamped quintic B-spline joint paths on a knot vector (uniform, or locally refined).
+
+The knots are the segment breaks, given in units of the duration as a tuple
+0 = b_0 < ... < b_N = 1. Segment k covers t in [t_k, t_k + h_k]; on it each
+joint is q(x) = sum_a B_a(x) P_{k+a}, x = (t - t_k) / h_k, a quintic in x, so the path
+is C^4 and every quantity of eq. (3) at a time depends on six control points
+per joint only: Hessians are banded. Rest at both ends fixes the first two
+and last two control points (three with zero end acceleration). By the
+convex-hull property the path lies between its control points' extremes,
+and its velocity between those of the velocity control points.
+"""
+
+import functools
+
+import numpy as np
+from numpy.polynomial import legendre
+from scipy.interpolate import BSpline
+from scipy.linalg import solve_banded
+
+DEGREE = 5
+WIDTH = DEGREE + 1          # control points acting on one segment
+LOCAL = 2 * WIDTH           # local variables: six control points x two joints
+BAND = LOCAL - 1            # upper bandwidth of the interleaved variables 2 i + j
+
+
+@functools.lru_cache(maxsize=64)
+def uniform(segments):
+    """Return the breaks of N equal segments."""
+    return tuple(float(v) for v in np.linspace(0.0, 1.0, int(segments) + 1))
+
+
+def split(breaks, which, parts):
+    """Return the breaks with each segment in ``which`` cut into ``parts`` equal ones."""
+    b = np.asarray(breaks)
+    out = [b[:1]]
+    for k in range(b.size - 1):
+        n = parts if k in which else 1
+        out.append(np.linspace(b[k], b[k + 1], n + 1)[1:])
+    return tuple(float(v) for v in np.concatenate(out))
+
+
+@functools.lru_cache(maxsize=64)
+def segment_polynomials(breaks):
+    """Return the power-basis coefficients of B_{k+a} on segment k: (N, 6 basis, 6 powers)."""
+    segments = len(breaks) - 1
+    b = np.asarray(breaks)
+    local = (np.arange(WIDTH) + 0.5) / WIDTH
+    x = (b[:-1, None] + np.diff(b)[:, None] * local).ravel()
+    # Six basis functions are nonzero at a point inside segment k: B_k .. B_{k+5}.
+    design = BSpline.design_matrix(x, knots(breaks), DEGREE)
+    first = design.indices.reshape(-1, WIDTH)[:, 0].reshape(segments, WIDTH)
+    assert np.all(first == np.arange(segments)[:, None])
+    values = design.data.reshape(segments, WIDTH, WIDTH)               # (k, sample, basis)
+    powers = np.vander(local, WIDTH, increasing=True)                 # (sample, power)
+    out = np.swapaxes(np.linalg.solve(powers, values), 1, 2)           # (k, basis, power)
+    out = np.ascontiguousarray(out)
+    out.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def gauss(n):
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def _power_rows(x, order):
+    """Return d^order/dx^order of (1, x, ..., x^5) at x: (n, 6)."""
+    x = np.asarray(x, dtype=float)
+    out = np.zeros(x.shape + (WIDTH,))
+    for p in range(order, WIDTH):
+        factor = 1.0
+        for i in range(order):
+            factor *= p - i
+        out[..., p] = factor * x ** (p - order)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def unit_basis(breaks, x, orders):
+    """
+    Return d^m B/dx^m at local x (a tuple) on every segment, for m < orders.
+
+    A list over m of (N * len(x), 6) arrays, segment-major; divide by h^m for
+    time derivatives.
+    """
+    x = np.asarray(x, dtype=float)
+    segments = len(breaks) - 1
+    seg = np.repeat(np.arange(segments), x.size)
+    c = segment_polynomials(breaks)[seg]
+    out = [(c @ _power_rows(np.tile(x, segments), m)[:, :, None])[:, :, 0]
+           for m in range(orders)]
+    for b in out:
+        b.setflags(write=False)
+    return out
+
+
+class QuinticPath:
+    """The joint paths of one problem: N segments, control points P (N + 5, 2)."""
+
+    def __init__(self, problem, breaks, zero_acceleration=False):
+        self.problem = problem
+        self.breaks = breaks
+        self.segments = len(breaks) - 1
+        self.tf = problem.duration
+        self.starts = self.tf * np.asarray(breaks)
+        self.h = np.diff(self.starts)                               # segment lengths, s
+        self.count = self.segments + DEGREE
+        self.fixed = 3 if zero_acceleration else 2
+        self.coef = segment_polynomials(breaks)
+        self._local = np.arange(WIDTH)
+
+    @property
+    def free(self):
+        """Return the number of free control points per joint."""
+        return self.count - 2 * self.fixed
+
+    def full(self, x):
+        """Return all control points (N + 5, 2) from the free ones x (flat, interleaved)."""
+        p = np.empty((self.count, 2))
+        p[:self.fixed] = self.problem.start
+        p[self.count - self.fixed:] = self.problem.goal
+        p[self.fixed:self.count - self.fixed] = np.reshape(x, (-1, 2))
+        return p
+
+    def free_of(self, p):
+        """Return the free control points of a full set, flat."""
+        return np.array(p[self.fixed:self.count - self.fixed]).ravel()
+
+    def basis_everywhere(self, x, orders=3):
+        """Return the time-derivative basis at local x (a tuple) on every segment."""
+        h = np.repeat(self.h, len(x))[:, None]
+        return [b * h ** -m for m, b in enumerate(unit_basis(self.breaks, x, orders))]
+
+    def locate(self, t):
+        """Return segment index and local coordinate x in [0, 1] of times t, s."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.tf)
+        seg = np.clip(np.searchsorted(self.starts, t, side='right') - 1, 0, self.segments - 1)
+        return seg, np.clip((t - self.starts[seg]) / self.h[seg], 0.0, 1.0)
+
+    def basis(self, seg, x, orders=3):
+        """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
+        c = self.coef[seg]                                          # (n, 6 basis, 6 powers)
+        h = self.h[seg][:, None]
+        return [(c @ _power_rows(x, m)[:, :, None])[:, :, 0] * h ** -m
+                for m in range(orders)]
+
+    def local_points(self, p, seg):
+        """Return the six control points acting on each sample: (n, 6, 2)."""
+        return p[seg[:, None] + self._local]
+
+    def values(self, p, seg, basis):
+        """Return q and its time derivatives at samples: list of (n, 2)."""
+        loc = self.local_points(p, seg)
+        return [np.einsum('na,naj->nj', b, loc) for b in basis]
+
+    def polynomials(self, p, orders=3):
+        """
+        Return per segment the power-basis coefficients in x of q and its time derivatives.
+
+        A list over the order m of (N, 6 - m, 2) arrays.
+        """
+        loc = self.local_points(p, np.arange(self.segments))      # (N, 6 points, 2)
+        c = np.swapaxes(self.coef, 1, 2) @ loc
+        out = [c]
+        for m in range(1, orders):
+            # d/dt of sum c_k x^k is sum k c_k x^(k-1) / h.
+            c = c[:, 1:] * (np.arange(1, c.shape[1])[None, :, None] / self.h[:, None, None])
+            out.append(c)
+        return out
+
+    def evaluate(self, p, t, orders=3, polynomials=None):
+        """Return q, qd, qdd (orders of them) at times t, by Horner's rule per segment."""
+        seg, x = self.locate(np.atleast_1d(t))
+        coefs = self.polynomials(p, orders) if polynomials is None else polynomials
+        x = x[:, None]
+        out = []
+        for c in coefs[:orders]:
+            c = c[seg]
+            value = c[:, -1]
+            for k in range(c.shape[1] - 2, -1, -1):
+                value = value * x + c[:, k]
+            out.append(value)
+        return tuple(out)
+
+    def velocity_rows(self):
+        """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
+        return velocity_matrix(self.breaks, self.tf)
+
+
+def knots(breaks, duration=1.0):
+    """Return the clamped knot vector on [0, duration]."""
+    b = duration * np.asarray(breaks)
+    return np.concatenate((np.zeros(DEGREE), b, np.full(DEGREE, b[-1])))
+
+
+def greville(breaks, duration=1.0):
+    """Return the Greville abscissae (knot averages) of the N + 5 control points."""
+    t = knots(breaks, duration)
+    i = np.arange(len(breaks) - 1 + DEGREE)
+    return np.mean([t[i + k] for k in range(1, DEGREE + 1)], axis=0)
+
+
+@functools.lru_cache(maxsize=32)
+def refinement(breaks, parts):
+    """
+    Return A with the control points of the same spline, each segment cut in ``parts``, = A P.
+
+    Knot insertion: the finer control polygon is a convex combination of the
+    coarse one and lies closer to the curve (O(h^2)), so bounds on it are
+    exact sufficient conditions that are parts^2 times less conservative.
+    """
+    fine = split(breaks, range(len(breaks) - 1), parts)
+    x = np.clip(greville(fine), 0.0, 1.0)
+    out = interpolate(fine, 1.0, BSpline.design_matrix(x, knots(breaks), DEGREE).toarray())
+    out[np.abs(out) < 1e-13] = 0.0
+    out.setflags(write=False)
+    return out
+
+
+def velocity_matrix(breaks, duration):
+    """
+    Return D with the velocity spline's control points V = D P, (N + 4, N + 5), 1/s.
+
+    V_i = 5 (P_{i+1} - P_i) / (t_{i+6} - t_{i+1}) for the clamped knots.
+    """
+    t = knots(breaks, duration)
+    count = len(breaks) - 1 + DEGREE
+    i = np.arange(count - 1)
+    scale = DEGREE / (t[i + DEGREE + 1] - t[i + 1])
+    d = np.zeros((count - 1, count))
+    d[i, i] = -scale
+    d[i, i + 1] = scale
+    return d
+
+
+def interpolate(breaks, duration, values):
+    """
+    Return the control points (N + 5, k) of the spline through values at the Greville points.
+
+    Exact for any spline on a coarser nested knot vector (it lies in this space).
+    """
+    segments = len(breaks) - 1
+    t = knots(breaks, duration)
+    x = np.clip(greville(breaks, duration), t[0], t[-1])
+    at = BSpline.design_matrix(x, t, DEGREE).todia()
+    band = np.zeros((2 * DEGREE + 1, segments + DEGREE))
+    for offset, diagonal in zip(at.offsets, at.data):
+        band[DEGREE - offset] = diagonal
+    return solve_banded((DEGREE, DEGREE), band, values)
