@@ -51,6 +51,9 @@ def _plan_command(args):
           f'W {m.w:+.5f} m^2')
     print(f'peak speed {m.peak_speed:.3f} m/s at {m.peak_time_percent:.1f} %  '
           f'mean speed {m.mean_speed:.3f} m/s')
+    over = np.degrees(plan.detour.max_overshoot)
+    print(f'overshoot shoulder {over[0]:.1f} deg, elbow {over[1]:.1f} deg  path length ratio '
+          f'{plan.detour.path_length_ratio:.3f}  dwell {plan.detour.dwell_fraction:.1%}')
     print(f'{"t (s)":>7} {"th1 (deg)":>10} {"th2 (deg)":>10} {"x (m)":>8} {"y (m)":>8} '
           f'{"v (m/s)":>8} {"tau1 (N m)":>11} {"tau2 (N m)":>11}')
     step = max(1, int(round(0.05 * args.rate)))

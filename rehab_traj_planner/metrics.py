@@ -35,6 +35,11 @@ Speed-profile metrics: time normalisation, the similarity index SI of Fig. 4f
 correlation coefficient (eq. 26) and least-squares regression slope used to
 compare predicted vs. measured curvature indices, and the peak-speed time (in %
 of the movement duration) and mean speed of Fig. 8.
+
+Detour report (beyond the paper, issue 10): how far each joint overshoots the
+interval between its start and goal angles, the hand path length over the
+straight distance (NC of eq. 25), and the share of the duration during which
+the hand dwells, its speed below 5 % of its peak.
 """
 
 import dataclasses
@@ -44,9 +49,13 @@ import numpy as np
 
 __all__ = [
     'CurvatureIndices',
+    'DetourReport',
     'TrajectoryMetrics',
     'chord_coordinates',
     'curvature_indices',
+    'detour_report',
+    'dwell_fraction',
+    'joint_overshoot',
     'maximum_curvature',
     'mean_speed',
     'medium_curvature',
@@ -71,6 +80,8 @@ _CHORD_RTOL = 1e-12
 # Relative tolerance for round-off negative speeds (clipped to zero).
 _NEG_SPEED_RTOL = 1e-9
 _TC_METHODS = ('chord', 'samples')
+# The hand 'dwells' while its speed is below this share of its peak speed.
+DWELL_SHARE = 0.05
 
 
 # ----------------------------------------------------------------------------
@@ -505,6 +516,66 @@ def mean_speed(t, v) -> float:
     """Return the time-averaged speed, integral(v dt) / duration (trapezoid)."""
     t, v = _as_profile(t, v)
     return _trapezoid(v, t) / float(t[-1] - t[0])
+
+
+def dwell_fraction(t, v, share: float = DWELL_SHARE) -> float:
+    """
+    Return the share of the duration during which the speed is below ``share`` of its peak.
+
+    Exact for the piecewise-linear profile through the samples.
+    """
+    t, v = _as_profile(t, v)
+    threshold = share * float(np.max(v))
+    low, high = np.minimum(v[:-1], v[1:]), np.maximum(v[:-1], v[1:])
+    span = np.where(high > low, high - low, 1.0)
+    # Part of each interval below the threshold: all, none, or where the line crosses it.
+    below = np.where(high <= threshold, 1.0,
+                     np.where(low >= threshold, 0.0, (threshold - low) / span))
+    return float(np.sum(below * np.diff(t)) / (t[-1] - t[0]))
+
+
+# ----------------------------------------------------------------------------
+# Detour report
+# ----------------------------------------------------------------------------
+
+def joint_overshoot(q, start, goal) -> np.ndarray:
+    """
+    Return how far each joint goes beyond the interval between its start and goal angles.
+
+    ``q`` is (n, 2) joint samples (rad); returns (2,) rad, 0 for a joint that
+    stays within [min(start, goal), max(start, goal)].
+    """
+    q = np.asarray(q, dtype=float)
+    low, high = np.minimum(start, goal), np.maximum(start, goal)
+    return np.maximum(np.max(np.maximum(low - q, q - high), axis=0), 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class DetourReport:
+    """How far a plan strays from the direct reach."""
+
+    max_overshoot: Tuple[float, float]   # rad per joint beyond [min, max] of start and goal
+    path_length_ratio: float             # hand path length / straight distance (NC, eq. 25)
+    dwell_fraction: float                # share of the time with speed < DWELL_SHARE of peak
+
+    def as_dict(self) -> Dict[str, object]:
+        """Return the report as a plain dict (max_overshoot as a list)."""
+        return {'max_overshoot': list(self.max_overshoot),
+                'path_length_ratio': self.path_length_ratio,
+                'dwell_fraction': self.dwell_fraction}
+
+
+def detour_report(t, hand, speed, q, start, goal) -> DetourReport:
+    """
+    Return the DetourReport of a movement.
+
+    ``hand`` (m) and ``speed`` (m/s) are sampled at ``t`` (s), from the start
+    to the goal; the joint samples ``q`` (rad) may be at other, denser times.
+    """
+    overshoot = joint_overshoot(q, start, goal)
+    return DetourReport(max_overshoot=(float(overshoot[0]), float(overshoot[1])),
+                        path_length_ratio=normal_curvature(hand),
+                        dwell_fraction=dwell_fraction(t, speed))
 
 
 # ----------------------------------------------------------------------------

@@ -6,13 +6,15 @@ import time
 
 import numpy as np
 
-from rehab_traj_planner.metrics import trajectory_metrics
+from rehab_traj_planner.metrics import detour_report, joint_overshoot, trajectory_metrics
 from rehab_traj_planner.model.dynamics import inverse_dynamics
-from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed, UnreachableError
+from rehab_traj_planner.model.kinematics import (forward_kinematics, hand_speed,
+                                                 inverse_kinematics, UnreachableError)
 from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.solvers.fast import solve_fast
 from rehab_traj_planner.solvers.gradient import solve_gradient
 from rehab_traj_planner.solvers.problem import COSTS, minimum_jerk_motion, ReachProblem
+from scipy import ndimage
 
 SOLVER_FUNCTIONS = {'fast': solve_fast, 'gradient': solve_gradient}   # name -> JointSolution
 SOLVERS = tuple(SOLVER_FUNCTIONS)
@@ -20,6 +22,8 @@ MAX_RATE = 10000.0
 ROM_SLACK = 1e-5   # rad (0.0006 deg) the solvers may overshoot the range between samples
 ROM_ROUND_OFF = 1e-12   # rad; a sample this close outside a bound is put on it, no more
 ENVELOPE_RATE = 1000.0   # Hz; the safety envelope is checked this densely
+CORRIDOR_SLACK = 1e-6    # m the hand may stray beyond hand_corridor (round-off)
+CORRIDOR_GRID = math.radians(0.5)   # joint grid on which a corridor's passage is sought
 
 
 class PlanningError(RuntimeError):
@@ -49,6 +53,7 @@ class Plan:
     goal: np.ndarray
     patient_name: str
     message: str = ''
+    detour: object = None            # metrics.DetourReport
     history: list = field(default_factory=list, repr=False)
     evaluate: object = field(default=None, repr=False)
     patient: object = field(default=None, repr=False)
@@ -65,7 +70,7 @@ class Plan:
         out.update(cost=self.cost, iterations=self.iterations, converged=self.converged,
                    solve_time=self.solve_time, solver=self.solver, cost_name=self.cost_name,
                    duration=self.duration, patient=self.patient_name, message=self.message,
-                   metrics=self.metrics.as_dict())
+                   metrics=self.metrics.as_dict(), detour=self.detour.as_dict())
         return out
 
 
@@ -90,8 +95,84 @@ def _posture(value, name):
     return q
 
 
-def _check_envelope(patient, q, qd, slack=ROM_SLACK):
-    """Raise PlanningError if any sample leaves the range of motion (by > slack) or speed limit."""
+def line_offset(arm, start, goal, q):
+    """Return the signed distance (m) of the hand at postures q from the start-goal line."""
+    ends = forward_kinematics(arm, np.stack((start, goal)))
+    along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+    return (forward_kinematics(arm, q) - ends[0]) @ np.array([-along[1], along[0]])
+
+
+def _corridor_passable(arm, start, goal, radius, lower, upper):
+    """
+    Tell whether a joint path inside [lower, upper] keeps the hand within ``radius`` of the line.
+
+    The straight hand line is such a path when it stays in the box. Otherwise
+    the start and goal must lie in one 8-connected part of the nodes of a
+    CORRIDOR_GRID joint grid whose hand is within radius + delta of the line:
+    delta bounds how far |d| can change over half a cell (|dd/dq1| <= L1 + L2,
+    |dd/dq2| <= L2), so every feasible path keeps to such nodes and a
+    passage is never missed.
+    """
+    ends = forward_kinematics(arm, np.stack((start, goal)))
+    s = np.linspace(0.0, 1.0, 201)[:, None]
+    try:
+        line = inverse_kinematics(arm, ends[0] + s * (ends[1] - ends[0]))
+        line[:, 0] = np.unwrap(line[:, 0]) + 2.0 * math.pi * round(
+            (start[0] - line[0, 0]) / (2.0 * math.pi))
+        if np.all((line >= lower - ROM_SLACK) & (line <= upper + ROM_SLACK)):
+            return True
+    except UnreachableError:
+        pass
+    axes = [np.linspace(lower[j], upper[j], max(2, int(math.ceil(
+        (upper[j] - lower[j]) / CORRIDOR_GRID)) + 1)) for j in range(2)]
+    grid = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1)
+    step = [a[1] - a[0] for a in axes]
+    delta = 0.5 * ((arm.length[0] + arm.length[1]) * step[0] + arm.length[1] * step[1])
+    parts, _ = ndimage.label(np.abs(line_offset(arm, start, goal, grid)) <= radius + delta,
+                             structure=np.ones((3, 3)))
+    node = [tuple(int(np.argmin(np.abs(a - q[j]))) for j, a in enumerate(axes))
+            for q in (start, goal)]
+    return parts[node[0]] != 0 and parts[node[0]] == parts[node[1]]
+
+
+def _check_corridor_passable(patient, start, goal):
+    """Raise PlanningError when no path can keep to the patient's hand corridor."""
+    radius, arm = patient.hand_corridor, patient.arm
+    if radius <= 0.0:
+        return
+    lower, upper = patient.rom_lower, patient.rom_upper
+    if not _corridor_passable(arm, start, goal, radius, lower, upper):
+        ends = forward_kinematics(arm, np.stack((start, goal)))
+        # The hand's nearest approach to the shoulder with the elbow at its upper bound.
+        inner = float(np.linalg.norm(forward_kinematics(arm, np.array([0.0, upper[1]]))))
+        along = ends[1] - ends[0]
+        foot = ends[0] + np.clip(-ends[0] @ along / (along @ along), 0.0, 1.0) * along
+        why = ''
+        if np.linalg.norm(foot) < inner:
+            why = (f': the line passes {np.linalg.norm(foot) * 1e3:.0f} mm from the shoulder, '
+                   f'closer than the hand can come with the elbow bent to its '
+                   f'{math.degrees(upper[1]):.0f} deg ({inner * 1e3:.0f} mm)')
+        raise PlanningError(
+            f"no path keeps the hand within this patient's hand_corridor of "
+            f'{radius * 1e3:.0f} mm of the straight start-goal line and inside the workspace '
+            f'and the range of motion{why}')
+    if patient.max_excursion > 0.0:
+        lower = np.maximum(lower, np.minimum(start, goal) - patient.max_excursion)
+        upper = np.minimum(upper, np.maximum(start, goal) + patient.max_excursion)
+        if not _corridor_passable(arm, start, goal, radius, lower, upper):
+            raise PlanningError(
+                f"no path keeps the hand within this patient's hand_corridor of "
+                f'{radius * 1e3:.0f} mm of the straight start-goal line and every joint within '
+                f'its max_excursion of {math.degrees(patient.max_excursion):.0f} deg')
+
+
+def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK):
+    """
+    Raise PlanningError if any sample leaves the safety envelope.
+
+    The envelope: the range of motion (by > slack), the speed limit, the
+    excursion limit (by > slack) and the hand corridor (these two when set).
+    """
     joints = ('shoulder', 'elbow')
     for bound, sign, word in ((patient.rom_lower, -1.0, 'below'),
                               (patient.rom_upper, 1.0, 'above')):
@@ -109,6 +190,21 @@ def _check_envelope(patient, q, qd, slack=ROM_SLACK):
                 f'the plan needs {joints[j]} speed {math.degrees(peak[j]):.0f} deg/s, above this '
                 f"patient's limit {math.degrees(patient.max_joint_velocity[j]):.0f} deg/s: "
                 'give the reach more time')
+    if patient.max_excursion > 0.0:
+        overshoot = joint_overshoot(q, start, goal)
+        j = int(np.argmax(overshoot))
+        if overshoot[j] > patient.max_excursion + slack:
+            raise PlanningError(
+                f'the plan takes the {joints[j]} {math.degrees(overshoot[j]):.1f} deg beyond '
+                f"the interval between its start and goal, more than this patient's "
+                f'max_excursion {math.degrees(patient.max_excursion):.0f} deg')
+    if patient.hand_corridor > 0.0:
+        stray = float(np.max(np.abs(line_offset(patient.arm, start, goal, q))))
+        if stray > patient.hand_corridor + CORRIDOR_SLACK:
+            raise PlanningError(
+                f'the plan takes the hand {stray * 1e3:.1f} mm from the straight start-goal '
+                f"line, outside this patient's hand_corridor of "
+                f'{patient.hand_corridor * 1e3:.1f} mm')
 
 
 def _jerk_solution(problem):
@@ -153,12 +249,21 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
         raise ValueError(f'solver must be one of {", ".join(SOLVERS)}, got {solver!r}')
     if cost not in COSTS:
         raise ValueError(f'cost must be one of {", ".join(COSTS)}, got {cost!r}')
+    if solver == 'gradient' and cost != 'jerk' and patient.boundary_acceleration != 'free':
+        raise ValueError("the gradient solver (the paper's, Appendix B) leaves the end "
+                         "accelerations free: use boundary_acceleration 'free' or the fast "
+                         'solver')
     start = patient.check_posture(start, 'start')
     goal = patient.check_posture(goal, 'goal')
     if np.allclose(start, goal, atol=1e-9):
         raise ValueError('start and goal are the same posture: there is nothing to plan')
+    _check_corridor_passable(patient, start, goal)
     problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
-                           patient.rom_lower, patient.rom_upper, cost)
+                           patient.rom_lower, patient.rom_upper, cost,
+                           max_joint_velocity=patient.max_joint_velocity,
+                           max_excursion=patient.max_excursion,
+                           hand_corridor=patient.hand_corridor,
+                           boundary_acceleration=patient.boundary_acceleration)
     t = sample_times(duration, rate)
     began = time.perf_counter()
     if cost == 'jerk':
@@ -174,13 +279,14 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     solve_time = time.perf_counter() - began
     # The envelope must hold between the samples too, where a controller interpolates.
     dense = np.linspace(0.0, duration, max(t.size, int(ENVELOPE_RATE * duration) + 1))
-    _check_envelope(patient, *evaluate(dense)[:2])
+    q_dense, qd_dense = evaluate(dense)[:2]
+    _check_envelope(patient, q_dense, qd_dense, start, goal)
     q, qd, qdd = evaluate(t)
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
     # The published samples: inside but for round-off, which alone is put on the bound
     # (no clip that could hide a larger excess from a test).
-    _check_envelope(patient, q, qd, slack=ROM_ROUND_OFF)
+    _check_envelope(patient, q, qd, start, goal, slack=ROM_ROUND_OFF)
     lower, upper = patient.rom_lower, patient.rom_upper
     q = np.where((q < lower) & (q >= lower - ROM_ROUND_OFF), lower, q)
     q = np.where((q > upper) & (q <= upper + ROM_ROUND_OFF), upper, q)
@@ -191,4 +297,6 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
                 iterations=int(iterations), converged=True, solve_time=solve_time,
                 metrics=trajectory_metrics(t, hand, speed), solver=solver, cost_name=cost,
                 duration=duration, start=start, goal=goal, patient_name=patient.name,
-                message=message, history=history, evaluate=evaluate, patient=patient)
+                message=message, detour=detour_report(t, hand, speed, np.vstack((q_dense, q)),
+                                                      start, goal),
+                history=history, evaluate=evaluate, patient=patient)

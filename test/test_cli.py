@@ -30,6 +30,10 @@ def test_plan_json_has_the_plan_fields_in_si_units(capsys):
         assert np.shape(plan[key]) == (73, 2)
     assert plan['converged'] and plan['cost'] > 0.0 and plan['iterations'] > 0
     assert set(plan['metrics']) >= {'nc', 'mxc', 'mdc', 'tc', 'w', 'peak_time_percent'}
+    detour = plan['detour']
+    assert len(detour['max_overshoot']) == 2 and min(detour['max_overshoot']) >= 0.0
+    assert detour['path_length_ratio'] == pytest.approx(plan['metrics']['nc'], rel=1e-12)
+    assert 0.0 < detour['dwell_fraction'] < 1.0
 
 
 def test_plan_accepts_degrees_and_uses_the_fitted_duration_law(capsys):
@@ -41,9 +45,13 @@ def test_plan_accepts_degrees_and_uses_the_fitted_duration_law(capsys):
 
 
 def test_plan_text_output(capsys):
-    assert main(['plan', 'S2', 'T1', '--cost', 'jerk']) == 0
+    assert main(['plan', 'S2', 'T1', '--cost', 'jerk', '--rate', '1000']) == 0
     out = capsys.readouterr().out
     assert 'S2 -> T1' in out and 'NC 1.0000' in out and 'at 50.0 %' in out
+    # The straight minimum-jerk line: no overshoot, the straight length, 11.9 % dwelling
+    # (v < 5 % of the peak while T (1 - T) < sqrt(0.05) / 4 for eq. (21)'s profile).
+    assert 'overshoot shoulder 0.0 deg, elbow 0.0 deg  path length ratio 1.000  dwell 11.9%' \
+        in out
 
 
 def test_field_json_matches_the_notes(capsys):

@@ -393,3 +393,49 @@ def test_bad_profiles_raise():
     for call in bad_calls:
         with pytest.raises(ValueError):
             call()
+
+
+# ----------------------------------------------------------------------------
+# Detour report
+# ----------------------------------------------------------------------------
+
+def test_dwell_fraction_of_the_minimum_jerk_profile():
+    # v ~ 30 T^2 (1-T)^2 peaks at T = 1/2; v < 5 % of it while T (1-T) < sqrt(0.05) / 4.
+    edge = 0.5 * (1.0 - math.sqrt(1.0 - math.sqrt(0.05)))
+    t = np.linspace(0.0, 2.0, 2001)
+    tt = t / 2.0
+    v = 30.0 * tt ** 2 * (1.0 - tt) ** 2
+    assert m.dwell_fraction(t, v) == pytest.approx(2.0 * edge, abs=1e-6)
+    assert m.dwell_fraction(t, 3.0 * v) == pytest.approx(2.0 * edge, abs=1e-6)   # relative
+
+
+def test_dwell_fraction_counts_a_rest_in_the_middle_exactly():
+    # A triangle up to 1 m/s and down over 1 s, a 2 s rest, the triangle again: 4 s in all.
+    t = np.array([0.0, 0.5, 1.0, 3.0, 3.5, 4.0])
+    v = np.array([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])
+    # Below 0.05 m/s: 0.025 s at each of the four triangle feet, and the 2 s rest.
+    assert m.dwell_fraction(t, v) == pytest.approx((4 * 0.025 + 2.0) / 4.0, rel=1e-12)
+    assert m.dwell_fraction(t, v, share=1.0) == 1.0
+
+
+def test_joint_overshoot_is_the_distance_beyond_the_start_goal_interval():
+    start, goal = np.array([0.2, 1.0]), np.array([0.8, 0.4])     # elbow falls
+    q = np.array([[0.2, 1.0], [0.1, 1.3], [0.9, 0.35], [0.8, 0.4]])
+    assert m.joint_overshoot(q, start, goal) == pytest.approx([0.1, 0.3])
+    assert m.joint_overshoot(q, goal, start) == pytest.approx([0.1, 0.3])
+    inside = np.array([[0.2, 1.0], [0.5, 0.7], [0.8, 0.4]])
+    assert np.array_equal(m.joint_overshoot(inside, start, goal), [0.0, 0.0])
+
+
+def test_detour_report_of_a_corner_path():
+    # Two legs of a right isosceles triangle: sqrt(2) times the straight distance.
+    hand = np.array([[0.0, 0.0], [0.5, 0.5], [1.0, 0.0]])
+    t = np.array([0.0, 1.0, 2.0])
+    report = m.detour_report(t, hand, np.array([0.0, 1.0, 0.0]), np.zeros((3, 2)),
+                             np.zeros(2), np.ones(2))
+    assert report.path_length_ratio == pytest.approx(math.sqrt(2.0), rel=1e-12)
+    assert report.max_overshoot == (0.0, 0.0)
+    assert report.dwell_fraction == pytest.approx(0.05, rel=1e-12)
+    assert report.as_dict() == {'max_overshoot': [0.0, 0.0],
+                                'path_length_ratio': report.path_length_ratio,
+                                'dwell_fraction': report.dwell_fraction}

@@ -25,6 +25,10 @@
       lower: [-0.3490658503988659, 0.0]
       upper: [2.0943951023931953, 2.356194490192345]
     max_joint_velocity: [6.283185307179586, 6.283185307179586]   # rad/s (360 deg/s)
+    # No joint goes further than this beyond its start-goal interval; 0 = off.
+    max_excursion: 0.5235987755982988   # rad (30 deg)
+    hand_corridor: 0.0                  # m from the straight start-goal line; 0 = off
+    boundary_acceleration: free         # 'free' (the paper) or 'zero' (no torque step)
     assistance:
       voluntary_capacity: [4.0, 3.0]   # N m the patient produces voluntarily
       level: 1.0                       # share of the deficit the robot supplies

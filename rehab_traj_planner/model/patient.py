@@ -28,6 +28,7 @@ class ParameterSpec:
     minimum: float = -math.inf
     maximum: float = math.inf
     exclusive_minimum: bool = False
+    choices: tuple = ()  # the allowed values of a string, () for any
 
 
 _D = math.radians
@@ -70,6 +71,18 @@ PARAMETERS = (
                   -math.pi, math.pi),
     ParameterSpec('max_joint_velocity', 'double[]', [2.0 * math.pi, 2.0 * math.pi],
                   'Largest joint speed a plan may command, rad/s.', 2, 0.0, 50.0, True),
+    ParameterSpec('max_excursion', 'double', _D(30.0),
+                  'Furthest a joint may go beyond the interval between its start and goal '
+                  'angles, rad; 0 turns the limit off (the range of motion still holds).',
+                  minimum=0.0, maximum=2.0 * math.pi),
+    ParameterSpec('hand_corridor', 'double', 0.0,
+                  'Furthest the hand may stray from the straight start-goal line, m '
+                  "(a therapist's virtual channel); 0 turns it off.",
+                  minimum=0.0, maximum=2.0),
+    ParameterSpec('boundary_acceleration', 'string', 'free',
+                  "'free' (the paper) or 'zero': zero joint acceleration at both ends, so "
+                  'torque and assistance start and end without a step.',
+                  choices=('free', 'zero')),
     ParameterSpec('assistance.voluntary_capacity', 'double[]', [4.0, 3.0],
                   'Torque the patient can produce voluntarily at shoulder and elbow, N m.', 2,
                   0.0, 200.0),
@@ -100,6 +113,8 @@ def _check_value(spec, value):
     if spec.kind == 'string':
         if not isinstance(value, str):
             raise ValueError(f'{name} must be a string, got {value!r}')
+        if spec.choices and value not in spec.choices:
+            raise ValueError(f"{name} must be one of {', '.join(spec.choices)}, got {value!r}")
         return value
     if spec.kind == 'bool[]':
         values = list(value) if isinstance(value, (list, tuple, np.ndarray)) else None
@@ -143,6 +158,9 @@ class Patient:
     rom_lower: np.ndarray
     rom_upper: np.ndarray
     max_joint_velocity: np.ndarray
+    max_excursion: float
+    hand_corridor: float
+    boundary_acceleration: str
     voluntary_capacity: np.ndarray
     assistance_level: float
     max_robot_torque: np.ndarray
@@ -232,6 +250,8 @@ def patient_from_parameters(values):
         l0_scale=tuple(params['muscles.l0_scale']), f0=tuple(params['muscles.f0']),
         k_sh=params['muscles.k_sh'], rom_lower=lower, rom_upper=upper,
         max_joint_velocity=np.array(params['max_joint_velocity']),
+        max_excursion=params['max_excursion'], hand_corridor=params['hand_corridor'],
+        boundary_acceleration=params['boundary_acceleration'],
         voluntary_capacity=np.array(params['assistance.voluntary_capacity']),
         assistance_level=params['assistance.level'],
         max_robot_torque=np.array(params['assistance.max_robot_torque']),

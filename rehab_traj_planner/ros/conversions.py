@@ -319,6 +319,8 @@ def patient_parameter_descriptors():
             extra.append(f'exactly {spec.size} values')
         if spec.exclusive_minimum:
             extra.append(f'each value > {spec.minimum:g}')
+        if spec.choices:
+            extra.append(f"one of {', '.join(spec.choices)}")
         descriptor = parameter_descriptor(spec.description, spec.kind, spec.minimum,
                                           spec.maximum, False, '; '.join(extra))
         default = list(spec.default) if isinstance(spec.default, list) else spec.default

@@ -27,7 +27,8 @@ Interfaces (relative names resolve in the node's namespace):
 * service ``~/reset_adaptation`` (std_srvs/srv/Trigger): forget what was
   learned. That is also done whenever a parameter changes that alters the
   required torque or the assistance: ``patient_name``, ``arm.*``,
-  ``muscles.*`` or ``assistance.*``.
+  ``muscles.*``, ``assistance.*``, ``max_excursion``, ``hand_corridor`` or
+  ``boundary_acceleration``.
 
 Every patient parameter of patient.PARAMETERS is declared with its
 descriptor and can be changed live; each change is validated as a whole
@@ -76,7 +77,8 @@ GRADIENT_COSTS = ('torque', 'jerk')   # the gradient solver's cost; jerk is a cl
 MAX_PENDING = 32         # published trajectories awaiting their tracking report
 # Parameters whose change alters the required torque or the assistance: the
 # learned assistance is forgotten when any of them changes.
-ADAPTATION_KEYS = ('patient_name', 'arm.', 'muscles.', 'assistance.')
+ADAPTATION_KEYS = ('patient_name', 'arm.', 'muscles.', 'assistance.', 'max_excursion',
+                   'hand_corridor', 'boundary_acceleration')
 
 # name: (default, kind, description, minimum, maximum, read_only)
 NODE_PARAMETERS = {
@@ -467,6 +469,9 @@ class PlannerNode(Node):
             'duration': plan.duration, 'samples': int(plan.t.size),
             'peak_speed': plan.metrics.peak_speed,
             'peak_speed_time_percent': plan.metrics.peak_time_percent,
+            'max_overshoot': list(plan.detour.max_overshoot),
+            'path_length_ratio': plan.detour.path_length_ratio,
+            'dwell_fraction': plan.detour.dwell_fraction,
             'max_assist_torque': float(np.max(assist)),
             'max_assist_torque_shoulder': float(assist[0]),
             'max_assist_torque_elbow': float(assist[1]),

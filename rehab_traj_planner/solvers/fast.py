@@ -7,7 +7,9 @@ The arm is fully actuated, so tau follows from q, qd, qdd by inverse dynamics
     q(T) = q0 + (qf - q0) (3T^2 - 2T^3) + T^2 (1 - T)^2 sum_k c_k Cheb_k(2T - 1),
 
 with T = t / tf, which is at rest at both ends for any c, with free end
-accelerations. J (eq. 22) is integrated by Gauss-Legendre quadrature split at
+accelerations. With boundary_acceleration 'zero' the base is eq. (21)'s
+10T^3 - 15T^4 + 6T^5 and the window T^3 (1 - T)^3, so qdd(0) = qdd(tf) = 0
+for any c as well. J (eq. 22) is integrated by Gauss-Legendre quadrature split at
 the times where a muscle crosses l = l0, so the kink of eq. (12) is integrated
 exactly. The range of motion is enforced as linear constraints on c.
 """
@@ -33,25 +35,40 @@ QUADRATURE_NODES = 32     # least Gauss nodes over the whole movement (none at a
 CROSSING_GRID = 129       # samples that bracket the l = l0 crossings
 
 
+# Rest-to-rest base path in T, and the power p of the window (T (1-T))^p, by end condition.
+_BASES = {'free': ([0.0, 0.0, 3.0, -2.0], 2),                    # 3T^2 - 2T^3
+          'zero': ([0.0, 0.0, 0.0, 10.0, -15.0, 6.0], 3)}       # eq. (21)'s profile
+
+
+def _degree(terms, ends='free'):
+    """Return the polynomial degree of the path: K - 1 + 2p."""
+    return terms - 1 + 2 * _BASES[ends][1]
+
+
 @functools.lru_cache(maxsize=8)
-def _basis(terms):
+def _basis(terms, ends='free'):
     """
     Chebyshev coefficients (in x = 2T - 1) of the base path and of each basis term.
 
     Returns a list over derivative order m = 0..3 of (base (d+1,), terms (d+1, K)),
     each differentiated m times with respect to T.
     """
-    degree = terms + 3
-    window = cheb.chebmul([0.5, 0.0, -0.5], [0.5, 0.0, -0.5]) / 16.0   # T^2 (1-T)^2
+    degree = _degree(terms, ends)
+    base_in_t, power = _BASES[ends]
+    window = np.array([1.0])
+    for _ in range(power):
+        window = cheb.chebmul(window, [0.125, 0.0, -0.125])   # T (1 - T) = (1 - x^2) / 4
     columns = np.zeros((degree + 1, terms))
     for k in range(terms):
         unit = np.zeros(k + 1)
         unit[k] = 1.0
         c = cheb.chebmul(window, unit)
         columns[:len(c), k] = c
-    # 3T^2 - 2T^3 with T = (1 + x) / 2 is (2 + 3x - x^3) / 4.
+    # The base path with T = (1 + x) / 2.
+    base_in_x = np.polynomial.Polynomial(base_in_t)(np.polynomial.Polynomial([0.5, 0.5]))
     base = np.zeros(degree + 1)
-    base[:4] = cheb.poly2cheb([0.5, 0.75, 0.0, -0.25])
+    b = cheb.poly2cheb(base_in_x.coef)
+    base[:len(b)] = b
     out = []
     for m in range(4):
         b = cheb.chebder(base, m, scl=2.0) if m else base
@@ -86,8 +103,9 @@ class _Path:
         self.tf = problem.duration
         self.q0 = problem.start
         self.dq = problem.goal - problem.start
-        self.coef = _basis(terms)
-        self.degree = terms + 3
+        self.ends = problem.boundary_acceleration
+        self.coef = _basis(terms, self.ends)
+        self.degree = _degree(terms, self.ends)
         self.quadrature_nodes = max(QUADRATURE_NODES, 2 * terms)
         self._fixed = {}
 
@@ -316,10 +334,11 @@ _COST_TERMS = {'torque': _torque_terms, 'torque_change': _torque_change_terms}
 
 
 @functools.lru_cache(maxsize=8)
-def _fit_operator(terms, nodes):
+def _fit_operator(terms, nodes, ends):
     """Least-squares operator from joint samples at the Gauss nodes to the coefficients c."""
     tt, _ = _gauss(nodes)
-    return np.linalg.pinv(_chebvander(2.0 * tt - 1.0, terms + 3) @ _basis(terms)[0][1])
+    return np.linalg.pinv(_chebvander(2.0 * tt - 1.0, _degree(terms, ends))
+                          @ _basis(terms, ends)[0][1])
 
 
 def _initial_coefficients(path):
@@ -330,7 +349,7 @@ def _initial_coefficients(path):
     except UnreachableError:
         return np.zeros((path.terms, 2))
     base, _ = path.design(tt, 1)
-    return _fit_operator(path.terms, path.quadrature_nodes) @ (q - base[0])
+    return _fit_operator(path.terms, path.quadrature_nodes, path.ends) @ (q - base[0])
 
 
 def _newton(path, terms, c, max_iterations, tol):
@@ -383,14 +402,14 @@ def _constrained(path, terms, c, check_tt):
     """
     Re-solve with the range of motion as linear constraints on c (SLSQP).
 
-    Each row is divided by the window T^2 (1 - T)^2 that every basis term
+    Each row is divided by the window (T (1 - T))^p that every basis term
     carries, so that rows near the ends stay well conditioned when the start
     or goal lies on the boundary; the end points themselves are fixed.
     """
     problem = path.problem
     check_tt = check_tt[(check_tt > 0.0) & (check_tt < 1.0)]
     base, phi = path.design(check_tt, 1)
-    window = (check_tt * (1.0 - check_tt)) ** 2
+    window = (check_tt * (1.0 - check_tt)) ** _BASES[path.ends][1]
     rows, lows = [], []
     for j in range(2):
         a = np.zeros((check_tt.size, path.terms, 2))

@@ -9,6 +9,7 @@ from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics, joint_motion_from_hand
 
 COSTS = ('torque', 'torque_change', 'jerk')
+BOUNDARY_ACCELERATIONS = ('free', 'zero')
 
 
 @dataclass(frozen=True)
@@ -17,7 +18,12 @@ class ReachProblem:
     Move from ``start`` to ``goal`` (rad) in ``duration`` s, at rest at both ends.
 
     ``muscles`` is a PassiveMuscles or None; the range of motion
-    [rom_lower, rom_upper] (rad) is a hard constraint on the path.
+    [rom_lower, rom_upper] (rad) is a hard constraint on the path, and so
+    are, when set: the joint-speed limit ``max_joint_velocity`` (rad/s),
+    ``max_excursion`` (rad; no joint goes further beyond the interval
+    between its start and goal values) and ``hand_corridor`` (m; the hand
+    stays this close to the straight start-goal line). 0 turns the last two
+    off. ``boundary_acceleration`` 'zero' adds qdd(0) = qdd(T) = 0.
     """
 
     start: np.ndarray
@@ -28,6 +34,10 @@ class ReachProblem:
     rom_lower: np.ndarray = None
     rom_upper: np.ndarray = None
     cost: str = 'torque'
+    max_joint_velocity: np.ndarray = None
+    max_excursion: float = 0.0
+    hand_corridor: float = 0.0
+    boundary_acceleration: str = 'free'
 
     def __post_init__(self):
         """Check the problem's numbers."""
@@ -44,6 +54,19 @@ class ReachProblem:
         upper = np.full(2, np.inf) if self.rom_upper is None else np.asarray(self.rom_upper)
         object.__setattr__(self, 'rom_lower', np.asarray(lower, dtype=float))
         object.__setattr__(self, 'rom_upper', np.asarray(upper, dtype=float))
+        if self.max_joint_velocity is not None:
+            vmax = np.asarray(self.max_joint_velocity, dtype=float)
+            if vmax.shape != (2,) or not np.all(vmax > 0.0):
+                raise ValueError('max_joint_velocity must be two positive speeds in rad/s')
+            object.__setattr__(self, 'max_joint_velocity', vmax)
+        for name in ('max_excursion', 'hand_corridor'):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'{name} must be >= 0 (0 = off), got {value}')
+            object.__setattr__(self, name, value)
+        if self.boundary_acceleration not in BOUNDARY_ACCELERATIONS:
+            raise ValueError("boundary_acceleration must be 'free' or 'zero', "
+                             f'got {self.boundary_acceleration!r}')
 
     @property
     def muscles_active(self):

@@ -93,7 +93,8 @@ def test_unmet_torque_is_what_neither_the_patient_nor_the_robot_supplies():
 
 
 def test_the_robot_torque_limit_leaves_torque_unmet_on_a_tight_reach():
-    patient = patient_from_parameters({**FLEXOR_TIGHTNESS.parameters,
+    # No excursion limit: the 1.5 s optimum below swings the shoulder 66 deg past its interval.
+    patient = patient_from_parameters({**FLEXOR_TIGHTNESS.parameters, 'max_excursion': 0.0,
                                        'assistance.max_robot_torque': [2.0, 2.0]})
     plan = plan_reach(POSTURES['S3'], POSTURES['T3'], TABLE5_DURATIONS['S3', 'T3'], patient)
     robot = robot_feedforward(plan.tau, patient)

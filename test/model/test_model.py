@@ -16,7 +16,8 @@ from rehab_traj_planner.model.kinematics import (forward_kinematics, hand_speed,
 from rehab_traj_planner.model.muscles import (muscle_lengths, PAPER_GEOMETRY, PAPER_WORKSPACE,
                                               PassiveMuscles, static_field_grid,
                                               workspace_mean_lengths)
-from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
+from rehab_traj_planner.model.patient import (FLEXOR_TIGHTNESS, NORMAL, PARAMETERS,
+                                              patient_from_parameters, read_parameter_file)
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, reach_distance
 from scipy.integrate import cumulative_trapezoid, solve_ivp
 
@@ -225,8 +226,20 @@ def test_patient_files_are_the_papers_two_arms():
         normal.rom_upper, NORMAL.rom_upper)
 
 
+def test_both_patient_files_set_every_parameter_with_the_clinical_defaults():
+    for name in ('normal.yaml', 'flexor_tightness.yaml'):
+        assert set(read_parameter_file(CONFIG / name)) == {spec.name for spec in PARAMETERS}
+        patient = load_patient(CONFIG / name)
+        assert patient.max_excursion == pytest.approx(math.radians(30.0), abs=1e-12)
+        assert patient.hand_corridor == 0.0 and patient.boundary_acceleration == 'free'
+
+
 @pytest.mark.parametrize('change, message', [
     ({'muscles.l0_scale': [0.9, 1.0, -0.5, 1.0, 1.0, 1.0]}, r'muscles.l0_scale\[2\]'),
+    ({'boundary_acceleration': 'smooth'},
+     "boundary_acceleration must be one of free, zero, got 'smooth'"),
+    ({'max_excursion': -0.1}, 'max_excursion = -0.1 is out of range'),
+    ({'hand_corridor': 'wide'}, 'hand_corridor must be numeric'),
     ({'muscles.enabled': [True, False]}, 'must have 6 entries'),
     ({'arm.mass': [2.0, float('nan')]}, 'finite'),
     ({'arm.mass': [-2.0, 1.9]}, 'out of range'),

@@ -204,7 +204,7 @@ def test_tolerance_moves_an_unreachable_goal_into_reach(session):
 
 
 def test_duration_comes_from_the_stamps_or_the_defaults(session):
-    rig = Rig(session)
+    rig = Rig(session, {'max_excursion': 0.0})   # S1-T3 in 0.8 s bends the elbow 33 deg past
     s1, t3 = hand(NORMAL, 'S1'), hand(NORMAL, 'T3')
     response, status = rig.plan(s1, t3, duration=1.25)
     assert float(diagnostic_values(status)['duration']) == 1.25
@@ -277,6 +277,44 @@ def test_a_parameter_change_alters_the_next_plan_and_bad_values_are_rejected(ses
                                         FLEXOR_TIGHTNESS).tau, FLEXOR_TIGHTNESS)
     assert float(diagnostic_values(status)['max_assist_torque']) == pytest.approx(
         0.5 * np.max(np.abs(full)), abs=1e-5)
+
+
+def test_the_clinical_limits_are_live_parameters_and_the_detour_is_diagnosed(session):
+    rig = Rig(session)
+    node = f'{rig.namespace}/rehab_traj_planner'
+    s1, t3 = hand(NORMAL, 'S1'), hand(NORMAL, 'T3')
+    _, status = rig.plan(s1, t3)
+    values = diagnostic_values(status)
+    expected = plan_reach(POSTURES['S1'], POSTURES['T3'], 0.9, NORMAL).detour
+    assert [float(v) for v in values['max_overshoot'].split(', ')] == pytest.approx(
+        expected.max_overshoot, abs=1e-6)
+    assert float(values['path_length_ratio']) == pytest.approx(expected.path_length_ratio,
+                                                               rel=1e-6)
+    assert float(values['dwell_fraction']) == pytest.approx(expected.dwell_fraction, abs=1e-6)
+    # A corridor no path can keep on S1-T3 is refused with the reason; nothing is published.
+    assert _remote_set(rig.client, node, {'hand_corridor': 0.02}).successful
+    before = rig.quiet()
+    response, status = rig.plan(s1, t3)
+    assert status.level == DiagnosticStatus.ERROR
+    assert 'hand_corridor of 20 mm' in status.message and 'from the shoulder' in status.message
+    assert rig.quiet()['trajectories'] == before['trajectories'] and not response.plan.poses
+    # Zero end accelerations: the next plan is that of the changed profile.
+    result = _remote_set(rig.client, node, {'hand_corridor': 0.0,
+                                            'boundary_acceleration': 'zero'})
+    assert result.successful, result.reason
+    _, status = rig.plan(s1, t3)
+    smooth = patient_from_parameters({'boundary_acceleration': 'zero'})
+    assert float(diagnostic_values(status)['cost']) == pytest.approx(
+        plan_reach(POSTURES['S1'], POSTURES['T3'], 0.9, smooth).cost, rel=1e-6)
+    # Bad values are rejected with the reason; the profile in force stays.
+    result = _remote_set(rig.client, node, {'boundary_acceleration': 'smooth'})
+    assert not result.successful and 'must be one of free, zero' in result.reason
+    assert not rig.planner.set_parameters([Parameter('max_excursion', value=-0.1)])[0].successful
+    patient = rig.planner.patient
+    assert patient.boundary_acceleration == 'zero' and patient.hand_corridor == 0.0
+    assert patient.max_excursion == pytest.approx(math.radians(30.0))
+    described = rig.planner.describe_parameter('boundary_acceleration')
+    assert 'one of free, zero' in described.additional_constraints
 
 
 def test_the_patient_files_load_with_params_file():
@@ -479,7 +517,7 @@ def test_a_change_that_alters_the_torque_or_assistance_forgets_what_was_learned(
 
 
 def test_a_report_trains_only_its_own_reach(session):
-    rig = Rig(session)
+    rig = Rig(session, {'max_excursion': 0.0})   # S1-T3 in 0.8 s bends the elbow 33 deg past
     # Two reaches of the same duration are published before either is reported.
     _, first = rig.trial('S1', 'T3', duration=0.8)
     _, second = rig.trial('S2', 'T2', duration=0.8)

@@ -175,6 +175,7 @@ def test_bad_arguments_raise_value_error(kwargs, message):
                                          ('S1', (-20.0, 25.0)), ('S3', (120.0, 135.0))])
 @pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS], ids=lambda p: p.name)
 def test_goals_on_the_range_of_motion_boundary(start, goal, patient):
+    patient = patient_from_parameters(dict(patient.parameters, max_excursion=0.0))
     plan = plan_reach(POSTURES[start], np.radians(goal), 0.9, patient=patient)
     assert np.all(plan.q >= patient.rom_lower) and np.all(plan.q <= patient.rom_upper)
     assert np.array_equal(plan.q[-1], np.radians(goal))
