@@ -1,6 +1,12 @@
-"""The seed paper's figures (2, 5-8, 10), the static field and minimum jerk, from Results."""
+"""
+The seed paper's figures (2, 5-8, 10), the static field and minimum jerk, from Results.
+
+One figure goes beyond the paper: the slow-reach study (tight flexors at 1x,
+2x and 4x Table 5's durations, with and without the excursion limit).
+"""
 
 import math
+import textwrap
 
 from matplotlib import colormaps
 from matplotlib.figure import Figure
@@ -12,8 +18,8 @@ from rehab_traj_planner.model.muscles import (muscle_lengths, MUSCLE_NAMES, PAPE
                                               PAPER_WORKSPACE, passive_force)
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import PARTS, POSTURES
-from rehab_traj_planner.paper.results import (ARM_LABELS, PAPER_F0, PAPER_STATIC_FIELD_MAX,
-                                              reach_name)
+from rehab_traj_planner.paper.results import (ARM_LABELS, DETOUR_FACTORS, DETOUR_REACHES,
+                                              PAPER_F0, PAPER_STATIC_FIELD_MAX, reach_name)
 
 FIGURES = {
     'fig02': ('fig02_passive_force.png', 'Fig. 2 - passive muscle force against length'),
@@ -24,6 +30,9 @@ FIGURES = {
     'fig08': ('fig08_peak_time_vs_mean_speed.png', 'Fig. 8 - peak-speed time and mean speed'),
     'fig10': ('fig10_tightness_vs_normal.png', 'Fig. 10 - normal against flexor tightness'),
     'jerk': ('fig_min_jerk_vs_min_torque.png', 'Minimum jerk against minimum torque'),
+    'detour': ('fig_slow_tightness_detours.png',
+               'Beyond the paper: slow reaches with tight flexors, with and without the '
+               'excursion limit'),
 }
 _COLORS = ('tab:blue', 'tab:orange', 'tab:green')
 
@@ -337,8 +346,67 @@ def figure_min_jerk(results, out):
     return _save(fig, out, 'jerk')
 
 
+def figure_detours(results, out):
+    """Joint angles and hand paths of the slow-reach study; a missing plan says why."""
+    fig = Figure(figsize=(14, 8.6), layout='constrained')
+    axes = fig.subplots(len(DETOUR_REACHES), 3, width_ratios=(1, 1, 1.15))
+    levels = np.linspace(0.0, float(results.field['value'].max()), 25)
+    rom = (FLEXOR_TIGHTNESS.rom_lower, FLEXOR_TIGHTNESS.rom_upper)
+    limit = math.degrees(FLEXOR_TIGHTNESS.max_excursion)
+    cs = None
+    for row, (s, g) in zip(axes, DETOUR_REACHES):
+        name = reach_name(s, g)
+        q0, q1 = np.degrees(POSTURES[s]), np.degrees(POSTURES[g])
+        cs = _field_axes(row[2], results, fig, levels)
+        notes = []
+        for color, factor in zip(_COLORS, DETOUR_FACTORS):
+            for limited, ls in ((False, '-'), (True, '--')):
+                case = results.detours[(name, factor, limited)]
+                tag = f'{factor:g}x ({case.duration:.2f} s), ' + (
+                    f'limit {limit:.0f} deg' if limited else 'no limit')
+                if case.plan is None:
+                    notes.append(f'{tag}: {case.note}')
+                    continue
+                plan = case.plan
+                over = np.degrees(plan.detour.max_overshoot)
+                for j in range(2):
+                    row[j].plot(plan.t / plan.duration, np.degrees(plan.q[:, j]), ls,
+                                color=color, label=f'{tag}: shoulder {over[0]:.0f}, elbow '
+                                f'{over[1]:.0f} deg past')
+                row[2].plot(plan.hand[:, 0], plan.hand[:, 1], ls, color=color, lw=1.5)
+        for j, joint in enumerate(('shoulder', 'elbow')):
+            ax = row[j]
+            low, high = min(q0[j], q1[j]), max(q0[j], q1[j])
+            ax.axhspan(low, high, color='0.9', zorder=0)
+            for bound in (low - limit, high + limit):
+                ax.axhline(bound, color='0.4', ls=':', lw=0.8)
+            for bound in rom:
+                ax.axhline(math.degrees(bound[j]), color='k', lw=0.8)
+            ax.set_xlabel('normalised time $t / t_f$')
+            ax.set_ylabel(f'{joint} angle (deg)')
+            ax.set_title(f'{name}: {joint}', fontsize=9)
+        row[1].legend(fontsize=6.5, loc='upper right')
+        row[1].set_ylim(None, 175.0)
+        row[0].set_ylim(-110.0, None)          # room below the range for the missing plans
+        if notes:
+            row[0].text(0.02, 0.02, '\n'.join(textwrap.fill(n, 75) for n in notes),
+                        transform=row[0].transAxes, fontsize=6, va='bottom',
+                        bbox={'facecolor': 'white', 'alpha': 0.85, 'edgecolor': '0.6'})
+        _mark_postures(row[2], FLEXOR_TIGHTNESS.arm, (s, g))
+        row[2].set_xlim(-0.65, 0.75)
+        row[2].set_ylim(-0.28, 0.76)
+        row[2].set_title(f'{name} hand paths: solid no limit, dashed {limit:.0f} deg limit',
+                         fontsize=8)
+    fig.colorbar(cs, ax=axes[:, 2], label='static field $|\\tau_{static}|$ (N m)', shrink=0.8)
+    fig.suptitle('Beyond the paper: minimum torque with flexor tightness at 1x (blue), 2x '
+                 "(orange) and 4x (green) Table 5's durations, solid without and dashed with "
+                 f'the {limit:.0f} deg excursion limit\ngrey: start-goal interval; dotted: '
+                 f'{limit:.0f} deg beyond it; black: range of motion', fontsize=10)
+    return _save(fig, out, 'detour')
+
+
 FIGURE_MAKERS = {
     'fig02': figure_passive_force, 'field': figure_static_field, 'fig05': figure_gradient,
     'fig06': figure_hand_paths, 'fig07': figure_speed_profiles, 'fig08': figure_peak_timing,
-    'fig10': figure_tightness, 'jerk': figure_min_jerk,
+    'fig10': figure_tightness, 'jerk': figure_min_jerk, 'detour': figure_detours,
 }

@@ -24,15 +24,17 @@ ITERATIONS_WEIGHT; everything else is the full set.
 SI units and radians throughout; degrees only in labels.
 """
 
+import math
 import pathlib
 import time
 
 import numpy as np
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS
 from rehab_traj_planner.paper.claims import claim_rows, fmt_names
 from rehab_traj_planner.paper.figures import FIGURE_MAKERS, FIGURES
 from rehab_traj_planner.paper.results import compute, RATE
-from rehab_traj_planner.paper.tables import (claims_table_rows, l0_rows, markdown_table,
-                                             reach_rows, TABLES, write_csv)
+from rehab_traj_planner.paper.tables import (claims_table_rows, detour_rows, l0_rows,
+                                             markdown_table, reach_rows, TABLES, write_csv)
 
 MODEL_TEXT = """\
 ## Model, sign convention and errata
@@ -74,6 +76,26 @@ def _figure_md(key, caption):
     return f'### {title}\n\n![{title}]({name})\n\n{caption}\n'
 
 
+def _detour_caption(results):
+    """Caption of the slow-reach figure, from its plans."""
+    free = [c for c in results.detours.values() if not c.limited and c.plan is not None]
+    worst = max(free, key=lambda c: c.plan.detour.max_overshoot[0])
+    missing = [f'{c.name} {c.factor:g}x {"with" if c.limited else "without"} the limit '
+               f'({c.note.split(":")[0]})' for c in results.detours.values() if c.plan is None]
+    return ('Beyond the paper. Minimum torque (eq. 22) with flexor tightness at 1x, 2x and 4x '
+            'the Table 5 durations: solid without an excursion limit (max_excursion 0), '
+            f'dashed with the default max_excursion of '
+            f'{math.degrees(FLEXOR_TIGHTNESS.max_excursion):.0f} deg. Where the tight '
+            'flexors go slack, at full shoulder flexion, the arm rests at no torque: the '
+            'slower the reach, the further the optimum swings past the target to park there '
+            f'(without the limit, {worst.name} at {worst.factor:g}x swings the shoulder '
+            f'{math.degrees(worst.plan.detour.max_overshoot[0]):.0f} deg past its start-goal '
+            'interval). '
+            'A case without a plan says why in its panel'
+            + (f': {", ".join(missing)}' if missing else '') + '. The table "Slow reaches '
+            'with tight flexors" below gives each case.')
+
+
 def _captions(results, claims):
     by_id = {c['id']: c for c in claims}
     runs = results.fig5['runs']
@@ -111,6 +133,7 @@ def _captions(results, claims):
                 f'{max(si):.0f} %). The straight line leaves the range of motion (-20..120 '
                 f'deg, 0..135 deg) on {fmt_names(leaves)}: a straight-line tunnel there '
                 'asks for postures the arm cannot take.',
+        'detour': _detour_caption(results),
     }
 
 
@@ -151,6 +174,12 @@ def write_report(results, out, claims, elapsed):
               'path bends right of start -> target). SI: similarity index of the speed '
               'profile against the minimum-jerk profile.', '',
               markdown_table(reach_rows(results)), '',
+              '### Slow reaches with tight flexors (beyond the paper)', '',
+              "The flexor-tightness arm at multiples of Table 5's durations, with the "
+              'excursion limit off and on; overshoot beyond the start-goal interval (on a 1 kHz '
+              'grid); path length over the straight distance; dwell: share '
+              'of the time with hand speed below 5 % of its peak.', '',
+              markdown_table(detour_rows(results)), '',
               'CSV files: ' + ', '.join(f'[{name}]({name})' for name in TABLES.values()), '']
     path = out / 'report.md'
     path.write_text('\n'.join(lines), encoding='utf-8')
@@ -172,7 +201,8 @@ def reproduce(out, quick=False):
     figures = {key: make(results, out) for key, make in FIGURE_MAKERS.items()}
     tables = {}
     for key, rows in (('l0', l0_rows(results)), ('reaches', reach_rows(results)),
-                      ('claims', claims_table_rows(claims))):
+                      ('claims', claims_table_rows(claims)),
+                      ('detours', detour_rows(results))):
         tables[key] = out / TABLES[key]
         write_csv(tables[key], rows)
     elapsed = time.perf_counter() - began

@@ -3,7 +3,10 @@ The plans and computed quantities behind the reproduction of the seed paper.
 
 ``compute()`` plans the nine reaches of Table 5 for the normal arm and the
 flexor-tightness arm with the fast solver, the paper's gradient algorithm
-(Appendix B) and the minimum-jerk hand line (eq. 21), and returns Results,
+(Appendix B) and the minimum-jerk hand line (eq. 21), and, beyond the
+paper, the slow-reach study (DETOUR_REACHES at DETOUR_FACTORS times their
+Table 5 durations on the flexor-tightness arm, with and without the
+excursion limit); it returns Results,
 from which the figures, tables and claims are made. Only the paper's own
 numbers (Table 3, the 4.8 N m static-field maximum, about 300 iterations)
 and the criteria of the claims appear here as constants.
@@ -18,7 +21,7 @@ from rehab_traj_planner.metrics import similarity_index
 from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed
 from rehab_traj_planner.model.muscles import (PAPER_GEOMETRY, PAPER_WORKSPACE, static_field_grid,
                                               workspace_mean_lengths)
-from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import PARTS, POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.planning import plan_reach, PlanningError, sample_times
 from rehab_traj_planner.solvers import gradient as gradient_solver
@@ -46,6 +49,10 @@ ITERATION_FACTOR = 2.0              # 'about 300' means within a factor of 2
 FIG5_REACH = ('S1', 'T1')
 FIG5_SLOW_FACTOR = 10.0             # Fig. 5 also shows a run with w 10x the solver's default
 ITERATIONS_WEIGHT = 60.0            # w of (B.7) whose iteration count is near the paper's 300
+# The slow-reach study (beyond the paper): tightness reaches at 1x, 2x, 4x Table 5's durations.
+DETOUR_REACHES = (('S3', 'T3'), ('S2', 'T3'))
+DETOUR_FACTORS = (1.0, 2.0, 4.0)
+QUICK_DETOUR_FACTORS = (1.0, 2.0)   # quick mode: the 4x solves take seconds with some solvers
 
 
 def reach_name(start, goal):
@@ -88,6 +95,8 @@ class Results:
     fig5: dict                       # gradient runs on S1-T1: weight -> JointSolution
     # Gradient runs at ITERATIONS_WEIGHT, normal arm: name -> JointSolution (empty if quick).
     weighted: dict = dataclasses.field(default_factory=dict)
+    # The slow-reach study: (name, factor, limited) -> DetourCase.
+    detours: dict = dataclasses.field(default_factory=dict)
     compute_time: float = 0.0
 
     def reach(self, arm, name):
@@ -189,6 +198,49 @@ def _weighted_runs(weight=ITERATIONS_WEIGHT):
             for part in PARTS.values() for start, goal in part}
 
 
+@dataclasses.dataclass
+class DetourCase:
+    """One reach of the slow-reach study: its plan, or why there is none."""
+
+    name: str
+    factor: float                    # times the Table 5 duration
+    limited: bool                    # with the patient's max_excursion (else 0, off)
+    duration: float
+    plan: object = None              # Plan, or None
+    note: str = ''                   # 'refused: ...', 'not converged: ...' or 'not run ...'
+
+
+def _detour_case(start, goal, factor, limited, run):
+    """Plan one reach of the slow-reach study on the flexor-tightness arm."""
+    duration = TABLE5_DURATIONS[(start, goal)] * factor
+    case = DetourCase(name=reach_name(start, goal), factor=factor, limited=limited,
+                      duration=duration)
+    if not run:
+        case.note = 'not run (quick mode)'
+        return case
+    patient = FLEXOR_TIGHTNESS if limited else patient_from_parameters(
+        dict(FLEXOR_TIGHTNESS.parameters, max_excursion=0.0))
+    try:
+        case.plan = plan_reach(POSTURES[start], POSTURES[goal], duration, patient=patient,
+                               rate=RATE)
+    except PlanningError as err:
+        converged = 'did not converge' not in str(err)
+        case.note = f"{'refused' if converged else 'not converged'}: {err}"
+    return case
+
+
+def _detour_study(quick):
+    """Plan the slow-reach study; (name, factor, limited) -> DetourCase."""
+    factors = QUICK_DETOUR_FACTORS if quick else DETOUR_FACTORS
+    cases = {}
+    for start, goal in DETOUR_REACHES:
+        for factor in DETOUR_FACTORS:
+            for limited in (False, True):
+                case = _detour_case(start, goal, factor, limited, factor in factors)
+                cases[(case.name, factor, limited)] = case
+    return cases
+
+
 def compute(quick=False):
     """Plan everything the report needs; return Results."""
     began = time.perf_counter()
@@ -209,6 +261,7 @@ def compute(quick=False):
                       l0_normal=workspace_mean_lengths(PAPER_GEOMETRY, NORMAL.arm.length[0]),
                       field={'th1': th1, 'th2': th2, 'hand': hand, 'value': value},
                       fig5={'problem': problem, 'runs': runs},
-                      weighted={} if quick else _weighted_runs())
+                      weighted={} if quick else _weighted_runs(),
+                      detours=_detour_study(quick))
     results.compute_time = time.perf_counter() - began
     return results

@@ -1,8 +1,14 @@
-"""The report's tables: l0 against Table 3, one row per reach, the claims; CSV and Markdown."""
+"""
+The report's tables: l0 against Table 3, one row per reach, the claims; CSV and Markdown.
+
+Beyond the paper: one row per case of the slow-reach study.
+"""
 
 import csv
+import math
 
 from rehab_traj_planner.model.muscles import MUSCLE_NAMES
+from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS
 from rehab_traj_planner.paper.results import (ARM_LABELS, ARMS, PAPER_F0, PAPER_L0_NORMAL,
                                               PAPER_L0_TIGHT, part_of)
 
@@ -10,6 +16,7 @@ TABLES = {
     'l0': 'table3_l0.csv',
     'reaches': 'table_reaches.csv',
     'claims': 'claims.csv',
+    'detours': 'table_slow_tightness.csv',
 }
 
 
@@ -55,6 +62,29 @@ def reach_rows(results):
                 'mean speed (m/s)': round(m.mean_speed, 3),
                 'SI vs min-jerk (%)': round(100.0 * r.si_vs_jerk, 1),
                 'gradient note': '' if g else r.gradient_error})
+    return rows
+
+
+def detour_rows(results):
+    """Return one row per case of the slow-reach study: its detour, or why it has no plan."""
+    rows = []
+    for case in results.detours.values():
+        plan = case.plan
+        over = [''] * 2 if plan is None else [round(math.degrees(v), 1)
+                                              for v in plan.detour.max_overshoot]
+        rows.append({
+            'reach': case.name, 'times Table 5': f'{case.factor:g}',
+            'duration (s)': round(case.duration, 3),
+            'excursion limit': f'{math.degrees(FLEXOR_TIGHTNESS.max_excursion):.0f} deg'
+            if case.limited else 'off',
+            'outcome': 'planned' if plan is not None else case.note.split(':')[0],
+            'J (N^2 m^2 s)': '' if plan is None else round(plan.cost, 4),
+            'shoulder overshoot (deg)': over[0], 'elbow overshoot (deg)': over[1],
+            'path length ratio': '' if plan is None else round(plan.detour.path_length_ratio,
+                                                               3),
+            'dwell (%)': '' if plan is None else round(100.0 * plan.detour.dwell_fraction, 1),
+            'solve time (ms)': '' if plan is None else round(plan.solve_time * 1e3, 1),
+            'why no plan': case.note.partition(': ')[2]})
     return rows
 
 

@@ -3,13 +3,14 @@
 import copy
 import csv
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 from rehab_traj_planner.cli import main
 from rehab_traj_planner.model.muscles import PAPER_GEOMETRY, workspace_mean_lengths
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
-from rehab_traj_planner.model.postures import PARTS
+from rehab_traj_planner.model.postures import PARTS, TABLE5_DURATIONS
 from rehab_traj_planner.paper import claims as paper_claims, figures, tables
 from rehab_traj_planner.paper import results as paper_results
 from rehab_traj_planner.paper.claims import FAILS, HOLDS
@@ -41,7 +42,7 @@ def _csv(path):
 
 def test_every_figure_is_a_png(run):
     out = run
-    assert len(figures.FIGURES) == 8
+    assert len(figures.FIGURES) == 9
     for name, _ in figures.FIGURES.values():
         data = (out / name).read_bytes()
         assert data.startswith(PNG), name
@@ -233,3 +234,46 @@ def test_iteration_claim_reports_the_paper_like_weight(results):
             'iterations on average') in claim['measured']
     # The default w decides the verdict.
     assert claim['verdict'] == paper_claims.claim_iterations(results)['verdict']
+
+
+def _overshoot(plan):
+    """Return the overshoot beyond [min(start, goal), max(start, goal)] per joint, by clipping."""
+    low, high = np.minimum(plan.start, plan.goal), np.maximum(plan.start, plan.goal)
+    return np.max(np.abs(plan.q - np.clip(plan.q, low, high)), axis=0)
+
+
+def test_slow_tightness_reaches_swing_past_the_target_unless_limited(results):
+    cases = results.detours
+    quick = {key for key, case in cases.items() if case.note == 'not run (quick mode)'}
+    assert quick == {(name, 4.0, limited) for name in ('S3-T3', 'S2-T3')
+                     for limited in (False, True)}
+    limit = FLEXOR_TIGHTNESS.max_excursion
+    for (name, factor, limited), case in cases.items():
+        if (name, factor, limited) in quick:
+            continue
+        assert case.plan is not None or (limited and 'max_excursion' in case.note), case.note
+        if case.plan is not None:
+            assert case.duration == pytest.approx(factor * TABLE5_DURATIONS[
+                tuple(name.split('-'))])
+            if limited:
+                assert np.all(_overshoot(case.plan) <= limit + 1e-5)
+    # The finding: twice as slow, S3-T3's optimum swings the shoulder over 60 deg past the
+    # interval between its start and goal, where at the paper's duration it stays within 15.
+    fast, slow = cases[('S3-T3', 1.0, False)].plan, cases[('S3-T3', 2.0, False)].plan
+    assert math.degrees(_overshoot(fast)[0]) < 15.0 < 60.0 < math.degrees(_overshoot(slow)[0])
+    assert slow.detour.path_length_ratio > 2.0 * fast.detour.path_length_ratio
+
+
+def test_the_detour_figure_says_why_a_case_has_no_plan(results, tmp_path):
+    broken = copy.copy(results)
+    broken.detours = dict(results.detours)
+    key = ('S2-T3', 2.0, True)
+    broken.detours[key] = dataclasses.replace(
+        results.detours[key], plan=None,
+        note='not converged: the fast solver did not converge: iteration limit reached')
+    assert figures.figure_detours(broken, tmp_path).read_bytes().startswith(PNG)
+    rows = {(r['reach'], r['times Table 5'], r['excursion limit']): r
+            for r in tables.detour_rows(broken)}
+    row = rows[('S2-T3', '2', '30 deg')]
+    assert row['outcome'] == 'not converged' and row['J (N^2 m^2 s)'] == ''
+    assert row['why no plan'] == 'the fast solver did not converge: iteration limit reached'
