@@ -230,7 +230,10 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     ``patient`` comes from load_patient(); None is the Table 1 arm with no
     muscles. ``solver`` is 'fast' or 'gradient' (the paper's, Appendix B);
     ``cost`` is 'torque' (eq. 22), 'torque_change' or 'jerk'. Raises
-    ValueError for bad arguments and PlanningError when no safe plan exists.
+    ValueError for bad arguments and PlanningError when no safe plan exists:
+    the solver did not converge, the plan leaves the patient's safety
+    envelope (range of motion, speed limit, max_excursion, hand_corridor; a
+    plan is refused, never clipped), or no path can keep to the corridor.
     """
     start, goal = _posture(start, 'start'), _posture(goal, 'goal')
     patient = NORMAL if patient is None else patient

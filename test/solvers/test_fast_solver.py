@@ -244,3 +244,23 @@ def test_the_envelope_holds_between_samples_too():
     with pytest.raises(PlanningError, match='elbow'):
         plan_reach(POSTURES['S1'], POSTURES['T3'], 0.9, patient=patient, rate=4.0,
                    solver='gradient')
+
+
+def test_zero_end_acceleration_costs_less_the_finer_the_path():
+    """
+    Under J = int tau^T tau, qdd(0) = qdd(T) = 0 only adds a short torque ramp.
+
+    Paths with zero end acceleration come arbitrarily close to the free
+    optimum (in L2), so J falls towards it as the path is resolved more
+    finely and the ramp gets shorter: the ramp is as short as the
+    resolution allows.
+    """
+    def cost(ends, terms=None):
+        problem = ReachProblem(POSTURES['S3'], POSTURES['T1'], 0.66, NORMAL.arm,
+                               boundary_acceleration=ends)
+        solution = solve_fast(problem, terms=terms)
+        assert solution.converged
+        return solution.cost
+    free = cost('free')
+    coarse, fine = cost('zero', 16), cost('zero', 30)
+    assert free < fine < coarse
