@@ -508,8 +508,8 @@ def test_a_change_that_alters_the_torque_or_assistance_forgets_what_was_learned(
     forget = [('arm.mass', [2.1, 1.9]), ('muscles.f0', [110.0] * 6),
               ('muscles.enabled', [True] + [False] * 5), ('assistance.adaptation_gain', 10.0),
               ('assistance.level', 0.8), ('arm.height', 1.8), ('max_excursion', 0.0),
-              ('hand_corridor', 0.5), ('boundary_acceleration', 'zero'),
-              ('patient_name', 'someone')]
+              ('boundary_acceleration', 'zero'), ('patient_name', 'someone'),
+              ('hand_corridor', 0.5)]
     for (name, value), forgets in [(k, False) for k in keep] + [(f, True) for f in forget]:
         _, msg = rig.trial('S1', 'T3')
         rig.planner._on_tracking_error(report_of(msg))
