@@ -6,6 +6,7 @@
 #   make test        bootstrap .venv if needed, run the whole pytest suite
 #   make lint        only the ament_flake8 / ament_pep257 tests
 #   make demo | bench | reproduce
+#   make crosscheck  fast solver against CasADi+IPOPT collocation (installs casadi)
 #   make demo BAG=DIR  also record the demo as a ROS 2 bag in DIR (new or empty)
 #   make constraints regenerate constraints.txt from the working .venv
 #   make clean       remove build/ install/ log/ out/ and caches (keeps .venv)
@@ -23,6 +24,7 @@ VPY := $(VENV)/bin/python
 PIP := $(VPY) -m pip
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
+CROSSCHECK_ARGS ?=
 BAG ?=
 
 # Config files are installed as data_files, so a new/changed one re-runs the install.
@@ -32,7 +34,7 @@ CONFIG_FILES := $(shell find config -type f 2>/dev/null)
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: all venv .venv test lint demo bench reproduce constraints clean distclean
+.PHONY: all venv .venv test lint demo bench crosscheck reproduce constraints clean distclean
 
 all: test
 
@@ -62,6 +64,13 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(VPY) -m rehab_traj_planner.paper.bench
+
+# Optimality cross-check against CasADi + IPOPT collocation: an optional extra, not a
+# runtime or test dependency, so it is installed here only.
+CASADI := casadi==3.8.2
+crosscheck: $(STAMP)
+	$(VPY) -c 'import casadi' 2>/dev/null || $(PIP) install -q '$(CASADI)'
+	$(VPY) -m rehab_traj_planner.paper.crosscheck $(CROSSCHECK_ARGS)
 
 reproduce: $(STAMP)
 	$(VPY) -m rehab_traj_planner reproduce --out out/reproduce
