@@ -15,3 +15,9 @@ rehab_traj_planner:
     cost: torque                     # torque | torque_change (fast only) | jerk (closed form)
     start_velocity_tolerance: 0.1    # rad/s: a joint_states start faster than this is moving
     adaptation_key_tolerance: 0.02   # rad: start/goal match for the trial-to-trial adaptation
+    planning_time_limit: 0.25        # s; a solve longer than this fails ERROR, publishes
+                                     #   nothing; 0 = no limit
+    joint_state_timeout: 0.5         # s: a start from older joint_states is refused
+    lock_safety_limits: false        # read-only: true locks the range of motion, speed,
+                                     #   excursion, corridor and robot torque limits
+    managed: false                   # read-only: true runs the lifecycle (managed) node

@@ -11,7 +11,8 @@ from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed, UnreachableError
 from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.solvers.fast import solve_fast
-from rehab_traj_planner.solvers.problem import COSTS, minimum_jerk_motion, ReachProblem
+from rehab_traj_planner.solvers.problem import (COSTS, minimum_jerk_motion, ReachProblem,
+                                                TIME_LIMIT_MESSAGE)
 
 SOLVERS = ('fast', 'gradient')
 MAX_RATE = 10000.0
@@ -21,6 +22,10 @@ ENVELOPE_RATE = 1000.0   # Hz; the safety envelope is checked this densely
 
 class PlanningError(RuntimeError):
     """No safe plan: the solver did not converge or the plan leaves the safety envelope."""
+
+
+class PlanningTimeout(PlanningError):
+    """The solver was stopped at the request's time limit."""
 
 
 @dataclass
@@ -87,8 +92,15 @@ def _posture(value, name):
     return q
 
 
-def _check_envelope(patient, q, qd):
-    """Raise PlanningError if any sample leaves the range of motion or speed limit."""
+def _check_envelope(patient, q, qd, duration=None):
+    """
+    Raise PlanningError if any sample leaves the range of motion or speed limit.
+
+    With the reach's ``duration`` (s) the speed-limit reason names the shortest
+    feasible duration: the time-scaled motion q(t T / T') has joint speeds
+    T / T' times those of q, so T' = T max_j(peak_j / limit_j) (exact for a
+    time-scalable cost such as jerk, an estimate for the torque costs).
+    """
     joints = ('shoulder', 'elbow')
     for bound, sign, word in ((patient.rom_lower, -1.0, 'below'),
                               (patient.rom_upper, 1.0, 'above')):
@@ -100,12 +112,44 @@ def _check_envelope(patient, q, qd):
                 f"{word} this patient's range {math.degrees(patient.rom_lower[worst[1]]):.0f}.."
                 f'{math.degrees(patient.rom_upper[worst[1]]):.0f} deg')
     peak = np.max(np.abs(qd), axis=0)
+    limit = np.asarray(patient.max_joint_velocity, dtype=float)
     for j in range(2):
-        if peak[j] > patient.max_joint_velocity[j]:
+        if peak[j] > limit[j]:
+            shortest = ''
+            if duration is not None:
+                with np.errstate(divide='ignore'):
+                    ratio = float(np.max(peak / limit))
+                shortest = (f' (the shortest feasible duration is about '
+                            f'{math.ceil(duration * ratio * 100.0) / 100.0:.2f} s)')
             raise PlanningError(
                 f'the plan needs {joints[j]} speed {math.degrees(peak[j]):.0f} deg/s, above this '
-                f"patient's limit {math.degrees(patient.max_joint_velocity[j]):.0f} deg/s: "
-                'give the reach more time')
+                f"patient's limit {math.degrees(limit[j]):.0f} deg/s: "
+                f'give the reach more time{shortest}')
+
+
+def check_envelope(patient, t, q, qd, effort=None):
+    """
+    Raise PlanningError unless every sample is inside the patient's safety envelope.
+
+    The samples (times t, s; q, rad; qd, rad/s; effort, N m or None) must be
+    finite, inside the range of motion and the joint-speed limit, and
+    |effort| within the robot's torque limit. The node's pre-publish gate
+    and the mock robot apply it to the trajectory as published.
+    """
+    arrays = [np.asarray(a, dtype=float) for a in (t, q, qd) + (() if effort is None
+                                                                   else (effort,))]
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        raise PlanningError('the trajectory is not finite')
+    _check_envelope(patient, arrays[1], arrays[2], float(arrays[0][-1]))
+    if effort is not None:
+        limit = np.asarray(patient.max_robot_torque, dtype=float)
+        excess = np.abs(arrays[3]) - limit
+        if np.any(excess > 1e-12):
+            j = int(np.argmax(np.max(excess, axis=0)))
+            raise PlanningError(
+                f"the trajectory's {('shoulder', 'elbow')[j]} effort "
+                f'{float(np.max(np.abs(arrays[3][:, j]))):.2f} N m exceeds the robot\'s torque '
+                f'limit {limit[j]:.2f} N m')
 
 
 def _jerk_solution(problem):
@@ -124,14 +168,17 @@ def _jerk_solution(problem):
     return evaluate, cost, 0, 'closed form'
 
 
-def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque', rate=100.0):
+def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque', rate=100.0,
+               time_limit=None):
     """
     Plan a rest-to-rest reach from ``start`` to ``goal`` (rad) in ``duration`` s.
 
     ``patient`` comes from load_patient(); None is the Table 1 arm with no
     muscles. ``solver`` is 'fast' or 'gradient' (the paper's, Appendix B);
-    ``cost`` is 'torque' (eq. 22), 'torque_change' or 'jerk'. Raises
-    ValueError for bad arguments and PlanningError when no safe plan exists.
+    ``cost`` is 'torque' (eq. 22), 'torque_change' or 'jerk'. ``time_limit``
+    (s; None or 0 = none) bounds the solve: past it PlanningTimeout is
+    raised. Raises ValueError for bad arguments and PlanningError when no
+    safe plan exists.
     """
     start, goal = _posture(start, 'start'), _posture(goal, 'goal')
     patient = NORMAL if patient is None else patient
@@ -150,6 +197,12 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
         raise ValueError(f'solver must be one of {", ".join(SOLVERS)}, got {solver!r}')
     if cost not in COSTS:
         raise ValueError(f'cost must be one of {", ".join(COSTS)}, got {cost!r}')
+    try:
+        time_limit = float(time_limit or 0.0)
+    except (TypeError, ValueError):
+        raise ValueError(f'time_limit must be a number of s, got {time_limit!r}') from None
+    if not (math.isfinite(time_limit) and time_limit >= 0.0):
+        raise ValueError(f'time_limit must be >= 0 s (0: no limit), got {time_limit}')
     start = patient.check_posture(start, 'start')
     goal = patient.check_posture(goal, 'goal')
     if np.allclose(start, goal, atol=1e-9):
@@ -158,15 +211,18 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
                            patient.rom_lower, patient.rom_upper, cost)
     t = sample_times(duration, rate)
     began = time.perf_counter()
+    deadline = began + time_limit if time_limit > 0.0 else None
     if cost == 'jerk':
         evaluate, value, iterations, message = _jerk_solution(problem)
         history = []
     else:
         if solver == 'fast':
-            solution = solve_fast(problem, check_times=t)
+            solution = solve_fast(problem, check_times=t, deadline=deadline)
         else:
             from rehab_traj_planner.solvers.gradient import solve_gradient
-            solution = solve_gradient(problem)
+            solution = solve_gradient(problem, deadline=deadline)
+        if not solution.converged and solution.message == TIME_LIMIT_MESSAGE:
+            raise PlanningTimeout(f'no plan within {time_limit:g} s')
         if not solution.converged:
             raise PlanningError(f'the {solver} solver did not converge: {solution.message}')
         evaluate, value = solution.evaluate, solution.cost
@@ -174,11 +230,11 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     solve_time = time.perf_counter() - began
     # The envelope must hold between the samples too, where a controller interpolates.
     dense = np.linspace(0.0, duration, max(t.size, int(ENVELOPE_RATE * duration) + 1))
-    _check_envelope(patient, *evaluate(dense)[:2])
+    _check_envelope(patient, *evaluate(dense)[:2], duration)
     q, qd, qdd = evaluate(t)
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
-    _check_envelope(patient, q, qd)
+    _check_envelope(patient, q, qd, duration)
     q = np.clip(q, patient.rom_lower, patient.rom_upper)   # every sample inside, exactly
     tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
     hand = forward_kinematics(patient.arm, q)

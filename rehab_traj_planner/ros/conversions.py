@@ -310,25 +310,28 @@ def parameter_descriptor(description, kind, minimum=-math.inf, maximum=math.inf,
     return descriptor
 
 
-def patient_parameter_descriptors():
+def patient_parameter_descriptors(read_only=()):
     """Return (name, default, ParameterDescriptor) of each patient.PARAMETERS entry."""
     out = []
     for spec in PARAMETERS:
+        locked = spec.name in read_only
         extra = []
         if spec.size:
             extra.append(f'exactly {spec.size} values')
         if spec.exclusive_minimum:
             extra.append(f'each value > {spec.minimum:g}')
+        if locked:
+            extra.append('read-only: locked by lock_safety_limits')
         descriptor = parameter_descriptor(spec.description, spec.kind, spec.minimum,
-                                          spec.maximum, False, '; '.join(extra))
+                                          spec.maximum, locked, '; '.join(extra))
         default = list(spec.default) if isinstance(spec.default, list) else spec.default
         out.append((spec.name, default, descriptor))
     return out
 
 
-def declare_patient_parameters(node):
-    """Declare every patient parameter on a node, with its descriptor."""
-    for name, default, descriptor in patient_parameter_descriptors():
+def declare_patient_parameters(node, read_only=()):
+    """Declare every patient parameter on a node, with its descriptor (``read_only`` names)."""
+    for name, default, descriptor in patient_parameter_descriptors(read_only):
         node.declare_parameter(name, default, descriptor)
 
 

@@ -23,7 +23,8 @@ from nav_msgs.srv import GetPlan
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
+                             SingleThreadedExecutor)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -36,9 +37,23 @@ PLAN_STATUS = 'rehab_traj_planner: plan'
 TRIAL_STATUS = 'mock_robot: trial'
 
 
-def run_node(node_class, args=None):
+def node_executor(node, context=None):
     """
-    Spin one node of ``node_class`` in the default context until shutdown.
+    Return the executor a node is spun in.
+
+    A node with ``executor_threads`` (the planner: one thread per callback
+    group) gets a MultiThreadedExecutor with that many threads; any other a
+    SingleThreadedExecutor.
+    """
+    threads = getattr(node, 'executor_threads', None)
+    if threads:
+        return MultiThreadedExecutor(num_threads=threads, context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def run_node(make_node, args=None):
+    """
+    Spin one node made by ``make_node()`` (a node class) in the default context until shutdown.
 
     The body of each node's main(); returns the process exit code (1 when the
     node refuses its parameters).
@@ -47,14 +62,14 @@ def run_node(node_class, args=None):
     code = 0
     node = None
     try:
-        node = node_class()
-        executor = SingleThreadedExecutor()
+        node = make_node()
+        executor = node_executor(node)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as err:
-        print(f'{node_class.__name__}: {err}', file=sys.stderr)
+        print(f'{make_node.__name__}: {err}', file=sys.stderr)
         code = 1
     finally:
         if node is not None:
@@ -92,8 +107,8 @@ class RosSession:
         self.nodes = []
 
     def spin(self, node, executor=None):
-        """Spin ``node`` in its own executor thread and return it."""
-        executor = executor or SingleThreadedExecutor(context=self.context)
+        """Spin ``node`` in its own executor thread (default node_executor) and return it."""
+        executor = executor or node_executor(node, self.context)
         executor.add_node(node)
         thread = threading.Thread(target=self._spin, args=(executor,), daemon=True,
                                   name=f'spin-{node.get_name()}')

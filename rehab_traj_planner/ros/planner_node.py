@@ -33,7 +33,45 @@ Every patient parameter of patient.PARAMETERS is declared with its
 descriptor and can be changed live; each change is validated as a whole
 profile and an invalid one is rejected with the reason, the previous
 profile staying in force. A request uses one snapshot of the profile and of
-the node's settings, taken once when it starts.
+the node's settings, taken once when it starts. With ``lock_safety_limits``
+(read-only, set at start-up) the safety limits (SAFETY_LIMITS) are declared
+read-only for the life of the node.
+
+Time and input limits: a solve longer than ``planning_time_limit`` s is
+abandoned (ERROR "no plan within 0.25 s", nothing published); a start from
+``joint_states`` older than ``joint_state_timeout`` s (by receipt time) is
+refused with its age. Before anything is published, the trajectory as it
+will be sent passes the safety envelope (planning.check_envelope: finite,
+inside the range of motion and the joint-speed limit, |effort| within the
+robot's torque limit) and joint_trajectory_controller's acceptance rules;
+otherwise the request fails with the reason and nothing is published.
+
+Threads and locking. run_node spins the node in a MultiThreadedExecutor
+with ``executor_threads`` threads, one per callback group (CALLBACK_GROUPS,
+created in one place, _callback_groups): ``plan`` (~/plan), ``inputs``
+(joint_states, tracking_error), ``services`` (~/reset_adaptation and any
+later service), and the node's default group, which serves the parameter
+services (and, when managed, the lifecycle services). Each group is
+mutually exclusive, so plans are solved one at a time, in arrival order,
+and each publishes its trajectory before its response is sent: no two
+plans interleave their publications, while parameters, joint states,
+reports, resets and diagnostics are served during a solve. One
+threading.Lock guards the shared state: the profile and settings snapshot,
+the adaptation memory, the pending trials, the latest joint state and the
+active flag. It is held only to read or swap these (never while solving):
+a parameter change is validated outside it and swapped in atomically, and
+a request copies the snapshot once under it, so a plan never mixes two
+profiles. A second lock, taken after the first when both are held,
+makes the active check and a plan's publications one step, so a planner
+deactivated (managed node) publishes nothing afterwards; a tracking report
+that comes back while publish() runs takes only the first.
+
+Managed node (``managed:=true``, ManagedPlannerNode, a rclpy LifecycleNode
+with the same name, services and topics): configure validates and loads
+the profile and creates the interfaces (failing that it stays unconfigured
+and logs the reason); activate opens ~/plan and the trajectory and path
+publishers; while inactive ~/plan answers ERROR "planner inactive" and
+publishes no trajectory; cleanup and shutdown release everything.
 """
 
 from dataclasses import dataclass
@@ -49,6 +87,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
 from rehab_traj_planner.assist.assistance import (AdaptationMemory, assistance_shortfall,
@@ -56,12 +95,12 @@ from rehab_traj_planner.assist.assistance import (AdaptationMemory, assistance_s
 from rehab_traj_planner.model.goals import resolve_goal, resolve_start
 from rehab_traj_planner.model.patient import PARAMETER_SPECS, patient_from_parameters
 from rehab_traj_planner.model.postures import default_duration
-from rehab_traj_planner.planning import plan_reach, PlanningError, SOLVERS
+from rehab_traj_planner.planning import check_envelope, plan_reach, PlanningError, SOLVERS
 from rehab_traj_planner.ros.conversions import (
     declare_patient_parameters, diagnostic_array, hand_path_to_path, joint_state_arrays,
-    MessageCache, parameter_descriptor, parameter_values, patient_parameter_values,
-    plan_to_joint_trajectory, python_value, stamp_nanoseconds, tracking_error_from_msg,
-    tracking_set_point_from_msg, validate_trajectory_msg)
+    joint_trajectory_to_arrays, MessageCache, parameter_descriptor, parameter_values,
+    patient_parameter_values, plan_to_joint_trajectory, python_value, stamp_nanoseconds,
+    tracking_error_from_msg, tracking_set_point_from_msg, validate_trajectory_msg)
 from rehab_traj_planner.ros.harness import run_node
 from rehab_traj_planner.solvers.problem import COSTS
 from sensor_msgs.msg import JointState
@@ -77,6 +116,12 @@ MAX_PENDING = 32         # published trajectories awaiting their tracking report
 # Parameters whose change alters the required torque or the assistance: the
 # learned assistance is forgotten when any of them changes.
 ADAPTATION_KEYS = ('patient_name', 'arm.', 'muscles.', 'assistance.')
+# The safety limits lock_safety_limits makes read-only (those of them the profile has).
+SAFETY_LIMITS = ('range_of_motion.lower', 'range_of_motion.upper', 'max_joint_velocity',
+                 'max_excursion', 'hand_corridor', 'assistance.max_robot_torque')
+# One mutually exclusive callback group each; the node's default group serves parameters.
+CALLBACK_GROUPS = ('plan', 'inputs', 'services')
+INACTIVE = 'planner inactive'
 
 # name: (default, kind, description, minimum, maximum, read_only)
 NODE_PARAMETERS = {
@@ -119,7 +164,26 @@ NODE_PARAMETERS = {
                                  'Two requests are the same reach for the adaptation when '
                                  'their start and goal joints agree within this, rad.',
                                  0.0, 0.5, False),
+    'planning_time_limit': (0.25, 'double',
+                            'Longest a solve may take, s; a request not solved in time fails '
+                            'with ERROR "no plan within ... s" and publishes nothing. 0: no '
+                            'limit.', 0.0, 60.0, False),
+    'joint_state_timeout': (0.5, 'double',
+                            'Oldest joint_states (by receipt time), s, a start from the '
+                            "arm's current posture may use; older ones are refused.",
+                            0.001, 60.0, False),
+    'lock_safety_limits': (False, 'bool',
+                           'Make the safety limits read-only for the life of the node: '
+                           'range_of_motion.lower/upper, max_joint_velocity, max_excursion, '
+                           'hand_corridor and assistance.max_robot_torque (those the profile '
+                           'has). Set at start-up only.', -math.inf, math.inf, True),
+    'managed': (False, 'bool',
+                'Run as a lifecycle (managed) node: configure, activate, deactivate, cleanup '
+                'and shutdown through lifecycle_msgs services. Set at start-up only.',
+                -math.inf, math.inf, True),
 }
+SETTINGS_DOUBLES = ('default_duration', 'output_rate', 'start_velocity_tolerance',
+                    'adaptation_key_tolerance', 'planning_time_limit', 'joint_state_timeout')
 
 
 @dataclass(frozen=True)
@@ -135,6 +199,8 @@ class Settings:
     cost: str
     start_velocity_tolerance: float
     adaptation_key_tolerance: float
+    planning_time_limit: float
+    joint_state_timeout: float
 
     @classmethod
     def from_values(cls, values):
@@ -152,8 +218,7 @@ class Settings:
         if values['solver'] == 'gradient' and values['cost'] not in GRADIENT_COSTS:
             raise ValueError(f"solver 'gradient' implements the 'torque' cost (and 'jerk' is a "
                              f"closed form), not '{values['cost']}': use solver 'fast' for it")
-        for name in ('default_duration', 'output_rate', 'start_velocity_tolerance',
-                     'adaptation_key_tolerance'):
+        for name in SETTINGS_DOUBLES:
             value = values[name]
             low, high = NODE_PARAMETERS[name][3:5]
             if not (math.isfinite(value) and low <= value <= high):
@@ -161,10 +226,10 @@ class Settings:
         if 0.0 < values['default_duration'] < MIN_DURATION:
             raise ValueError(f"default_duration = {values['default_duration']:g} s is too short: "
                              f'0 (Table 5) or {MIN_DURATION:g}..20 s')
-        return cls(names, values['frame_id'], float(values['default_duration']),
-                   float(values['output_rate']), bool(values['output_effort']),
-                   values['solver'], values['cost'], float(values['start_velocity_tolerance']),
-                   float(values['adaptation_key_tolerance']))
+        doubles = {name: float(values[name]) for name in SETTINGS_DOUBLES}
+        return cls(joint_names=names, frame_id=values['frame_id'],
+                   output_effort=bool(values['output_effort']), solver=values['solver'],
+                   cost=values['cost'], **doubles)
 
 
 @dataclass(eq=False)      # compared by identity
@@ -203,44 +268,97 @@ class RequestError(ValueError):
     """A request the planner cannot serve, with the reason for the clinician's engineer."""
 
 
-class PlannerNode(Node):
-    """Serves ~/plan, publishes trajectories with assist-as-needed effort, adapts per trial."""
+def _callback_groups():
+    """Create the node's callback groups (CALLBACK_GROUPS), one place for all of them."""
+    return {name: MutuallyExclusiveCallbackGroup() for name in CALLBACK_GROUPS}
 
-    def __init__(self, **kwargs):
-        """
-        Create the node; kwargs go to rclpy.node.Node (context, namespace, overrides...).
 
-        Raises ValueError when the initial parameters are not a valid profile.
-        """
-        super().__init__(NODE_NAME, **kwargs)
+def _finite_pose(pose, what):
+    """Raise RequestError unless every field of a geometry_msgs/Pose is finite."""
+    p, o = pose.position, pose.orientation
+    values = (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+    if not all(math.isfinite(v) for v in values):
+        raise RequestError(f'{what} must be a finite hand position, but its pose has a '
+                           f'non-finite field: position ({p.x}, {p.y}, '
+                           f'{p.z}), orientation ({o.x}, {o.y}, {o.z}, {o.w})')
+
+
+class _Planner:
+    """What PlannerNode and ManagedPlannerNode share: parameters, inputs and ~/plan."""
+
+    executor_threads = len(CALLBACK_GROUPS) + 1   # + the default group (parameters)
+
+    def _declare(self):
+        """Declare the node and patient parameters; lock the safety limits if asked."""
         try:
             for name, (default, kind, description, low, high, read_only) in \
                     NODE_PARAMETERS.items():
                 self.declare_parameter(name, default, parameter_descriptor(
                     description, kind, low, high, read_only))
-            declare_patient_parameters(self)
+            self.locked_limits = tuple(
+                name for name in SAFETY_LIMITS if name in PARAMETER_SPECS
+            ) if self.get_parameter('lock_safety_limits').value else ()
+            declare_patient_parameters(self, read_only=self.locked_limits)
         except ParameterException as err:     # e.g. outside its descriptor's range
             raise ValueError(str(err)) from None
         self._lock = threading.Lock()
-        self._settings = Settings.from_values(self._node_values())
-        self._patient = patient_from_parameters(patient_parameter_values(self))
-        self._memory = AdaptationMemory(tolerance=self._settings.adaptation_key_tolerance)
-        self._pending = []          # PendingTrial, oldest first
-        self._joint_state = None
+        self._publishing = threading.Lock()
+        self._groups = _callback_groups()
+        self._active = False
+        self._interfaces = []
         self._cache = MessageCache()
+        self._settings = self._patient = self._memory = None
+        self._pending = []          # PendingTrial, oldest first
+        self._joint_state = None    # (JointState, receipt time.monotonic() s)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._trajectory_pub = self.create_publisher(JointTrajectory, '~/joint_trajectory', 10)
+    def _load(self):
+        """Validate the parameters as a whole profile and load it; ValueError if invalid."""
+        settings = Settings.from_values(self._node_values())
+        patient = patient_from_parameters(patient_parameter_values(self))
+        with self._lock:
+            self._settings, self._patient = settings, patient
+            self._memory = AdaptationMemory(tolerance=settings.adaptation_key_tolerance)
+            self._pending = []
+            self._joint_state = None
+
+    def _open(self, create_publisher):
+        """Create the topics and services; ``create_publisher`` makes the outputs."""
+        groups = self._groups
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self._path_pub = self.create_publisher(Path, '~/hand_path', latched)
+        self._trajectory_pub = create_publisher(JointTrajectory, '~/joint_trajectory', 10)
+        self._path_pub = create_publisher(Path, '~/hand_path', latched)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        inputs = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state,
-                                 qos_profile_sensor_data, callback_group=inputs)
-        self.create_subscription(JointTrajectory, 'tracking_error', self._on_tracking_error,
-                                 10, callback_group=inputs)
-        self.create_service(GetPlan, '~/plan', self._on_plan)
-        self.create_service(Trigger, '~/reset_adaptation', self._on_reset_adaptation)
+        self._interfaces = [
+            self._diagnostics_pub,
+            self.create_subscription(JointState, 'joint_states', self._on_joint_state,
+                                     qos_profile_sensor_data, callback_group=groups['inputs']),
+            self.create_subscription(JointTrajectory, 'tracking_error', self._on_tracking_error,
+                                     10, callback_group=groups['inputs']),
+            self.create_service(GetPlan, '~/plan', self._on_plan,
+                                callback_group=groups['plan']),
+            self.create_service(Trigger, '~/reset_adaptation', self._on_reset_adaptation,
+                                callback_group=groups['services']),
+        ]
+
+    def _release(self):
+        """Destroy what _open created and forget the loaded profile's state."""
+        with self._publishing, self._lock:
+            self._active = False
+            interfaces, self._interfaces = self._interfaces, []
+            self._pending = []
+            self._joint_state = None
+        destroy = {'Publisher': self.destroy_publisher, 'Subscription': self.destroy_subscription,
+                   'Service': self.destroy_service}
+        for entity in interfaces:
+            destroy[type(entity).__name__](entity)
+        for publisher in (getattr(self, '_trajectory_pub', None),
+                          getattr(self, '_path_pub', None)):
+            if publisher is not None:
+                self.destroy_publisher(publisher)
+        self._trajectory_pub = self._path_pub = None
+
+    def _announce(self):
         self.get_logger().info(
             f"planning for patient '{self._patient.name}' with the {self._settings.solver} "
             f'solver; service {self.resolve_service_name("~/plan")}')
@@ -255,18 +373,20 @@ class PlannerNode(Node):
         patient_change = any(p.name in PARAMETER_SPECS for p in params)
         node_change = any(p.name in NODE_PARAMETERS for p in params)
         try:
-            with self._lock:
-                patient = self._patient
-                settings = self._settings
-            if patient_change:
+            patient = settings = None
+            if patient_change or self._patient is None:
                 patient = patient_from_parameters(patient_parameter_values(self, params))
-            if node_change:
+            if node_change or self._settings is None:
                 settings = Settings.from_values(self._node_values(params))
         except (ValueError, TypeError) as err:
             reason = f'rejected, the previous profile stays in force: {err}'
             self.get_logger().error(f'parameter change {reason}')
             return SetParametersResult(successful=False, reason=reason)
         with self._lock:
+            if self._patient is None:      # not configured: validated, loaded on configure
+                return SetParametersResult(successful=True)
+            patient = patient or self._patient
+            settings = settings or self._settings
             if _adaptation_changed(self._patient, patient):
                 self._memory.reset()
                 self._pending.clear()
@@ -292,7 +412,12 @@ class PlannerNode(Node):
 
     def _on_joint_state(self, msg):
         with self._lock:
-            self._joint_state = msg
+            self._joint_state = (msg, time.monotonic())
+
+    def latest_joint_state(self):
+        """Return the latest joint_states message received (or None)."""
+        with self._lock:
+            return None if self._joint_state is None else self._joint_state[0]
 
     def _on_tracking_error(self, msg):
         with self._lock:
@@ -352,34 +477,24 @@ class PlannerNode(Node):
         notes = {}
         start, goal = request.start, request.goal
         frame = settings.frame_id
+        tolerance = float(request.tolerance)
+        if not (math.isfinite(tolerance) and tolerance >= 0.0):
+            raise RequestError(f'tolerance must be a finite distance >= 0 m, got {tolerance}')
         if start.header.frame_id == '':
-            if joint_state is None:
-                raise RequestError('no joint_states received yet: cannot start from the '
-                                   "arm's current posture")
-            try:
-                q0, qd0 = joint_state_arrays(joint_state, settings.joint_names)
-            except ValueError as err:
-                raise RequestError(str(err)) from None
-            if qd0 is not None and np.any(np.abs(qd0) > settings.start_velocity_tolerance):
-                speed = np.degrees(np.max(np.abs(qd0)))
-                raise RequestError(f'the arm is moving ({speed:.0f} deg/s): a reach starts at '
-                                   'rest')
-            try:
-                q0 = patient.check_posture(q0, 'start (from joint_states)')
-            except ValueError as err:
-                raise RequestError(str(err)) from None
+            q0 = self._current_posture(patient, settings, joint_state)
             notes['start_from'] = 'joint_states'
         elif start.header.frame_id != frame:
             raise RequestError(f"start is in frame '{start.header.frame_id}', but this planner "
                                f"plans in '{frame}'")
         else:
+            _finite_pose(start.pose, 'start')
             p = start.pose.position
             q0 = resolve_start(patient, (p.x, p.y))
         if goal.header.frame_id not in ('', frame):
             raise RequestError(f"goal is in frame '{goal.header.frame_id}', but this planner "
                                f"plans in '{frame}'")
+        _finite_pose(goal.pose, 'goal')
         p = goal.pose.position
-        tolerance = float(request.tolerance)
         q1, moved = resolve_goal(patient, (p.x, p.y), tolerance)
         if moved > 0.0:
             notes['goal_moved'] = moved
@@ -395,16 +510,48 @@ class PlannerNode(Node):
             notes['duration_from'] = 'Table 5'
         return q0, q1, duration, notes
 
+    @staticmethod
+    def _current_posture(patient, settings, joint_state):
+        """The arm's posture from the latest joint_states, if fresh, valid and at rest."""
+        if joint_state is None:
+            raise RequestError('no joint_states received yet: cannot start from the '
+                               "arm's current posture")
+        msg, received = joint_state
+        age = time.monotonic() - received
+        if age > settings.joint_state_timeout:
+            raise RequestError(f'the latest joint_states are {age:.2f} s old, older than '
+                               f'joint_state_timeout {settings.joint_state_timeout:g} s: '
+                               "cannot start from the arm's current posture")
+        try:
+            q0, qd0 = joint_state_arrays(msg, settings.joint_names)
+        except ValueError as err:
+            raise RequestError(str(err)) from None
+        if qd0 is not None and not np.all(np.isfinite(qd0)):
+            raise RequestError(f'joint_states has non-finite velocities {qd0.tolist()}: '
+                               'cannot tell that the arm is at rest')
+        if qd0 is not None and np.any(np.abs(qd0) > settings.start_velocity_tolerance):
+            speed = np.degrees(np.max(np.abs(qd0)))
+            raise RequestError(f'the arm is moving ({speed:.0f} deg/s): a reach starts at '
+                               'rest')
+        try:
+            return patient.check_posture(q0, 'start (from joint_states)')
+        except ValueError as err:
+            raise RequestError(str(err)) from None
+
     def _on_plan(self, request, response):
         began = time.perf_counter()
         with self._lock:
             patient, settings, joint_state = self._patient, self._settings, self._joint_state
+            active = self._active
         response.plan = Path()
         response.plan.header.frame_id = settings.frame_id
         try:
+            if not active:
+                raise RequestError(INACTIVE)
             q0, q1, duration, notes = self._resolve(request, patient, settings, joint_state)
             plan = plan_reach(q0, q1, duration, patient=patient, solver=settings.solver,
-                              cost=settings.cost, rate=settings.output_rate)
+                              cost=settings.cost, rate=settings.output_rate,
+                              time_limit=settings.planning_time_limit)
             with self._lock:
                 learned, trials = self._memory.learned(q0, q1, duration, plan.t)
             effort = robot_feedforward(plan.tau, patient, learned)
@@ -412,7 +559,7 @@ class PlannerNode(Node):
             trajectory = plan_to_joint_trajectory(
                 plan, settings.joint_names, effort if settings.output_effort else None, q0, q1,
                 self._cache)
-            self._check_publishable(trajectory, plan, effort, settings)
+            self._check_publishable(trajectory, patient, settings)
             path = hand_path_to_path(plan.t, plan.hand, settings.frame_id, self._cache)
             positions = plan.q.copy()
             positions[0], positions[-1] = q0, q1
@@ -422,13 +569,16 @@ class PlannerNode(Node):
                 self._pending = [p for p in self._pending if not p.same_reach(
                     q0, q1, duration)][-(MAX_PENDING - 1):] + [pending]
             try:
-                self._trajectory_pub.publish(trajectory)
+                with self._publishing:     # the active check and the publications, one step
+                    if not self._active:
+                        raise RequestError(INACTIVE)
+                    self._trajectory_pub.publish(trajectory)
+                    self._path_pub.publish(path)
             except Exception:
                 with self._lock:
                     if pending in self._pending:
                         self._pending.remove(pending)
                 raise
-            self._path_pub.publish(path)
             response.plan = path
             self._report_success(plan, effort, shortfall, patient, settings, trials, notes,
                                  began)
@@ -441,16 +591,20 @@ class PlannerNode(Node):
         return response
 
     @staticmethod
-    def _check_publishable(trajectory, plan, effort, settings):
+    def _check_publishable(trajectory, patient, settings):
         """
-        Refuse a trajectory joint_trajectory_controller would reject, or a non-finite plan.
+        Refuse a trajectory outside the safety envelope or one the controller would reject.
 
-        The range of motion and the joint-speed limit are plan_reach's to
-        check (it raises PlanningError); the robot's torque limit is kept by
-        robot_feedforward, and what it leaves unmet is reported, not refused.
+        The gate reads the message as it will be sent: every point finite,
+        inside the range of motion and the joint-speed limit, and |effort|
+        within the robot's torque limit (planning.check_envelope), then
+        joint_trajectory_controller's acceptance rules.
         """
-        if not all(np.all(np.isfinite(a)) for a in (plan.q, plan.qd, plan.qdd, effort)):
-            raise PlanningError('refusing to publish: the plan is not finite')
+        try:
+            t, q, qd, _, effort = joint_trajectory_to_arrays(trajectory, settings.joint_names)
+            check_envelope(patient, t, q, qd, effort)
+        except (ValueError, PlanningError) as err:
+            raise PlanningError(f'refusing to publish: {err}') from None
         errors = validate_trajectory_msg(trajectory, list(settings.joint_names),
                                          effort_command_interface=settings.output_effort)
         if errors:
@@ -507,6 +661,99 @@ class PlannerNode(Node):
             DiagnosticStatus.ERROR, reason, values))
 
 
+class PlannerNode(_Planner, Node):
+    """Serves ~/plan, publishes trajectories with assist-as-needed effort, adapts per trial."""
+
+    def __init__(self, **kwargs):
+        """
+        Create the node; kwargs go to rclpy.node.Node (context, namespace, overrides...).
+
+        Raises ValueError when the initial parameters are not a valid profile.
+        """
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare()
+        self._load()
+        self._open(self.create_publisher)
+        self._active = True
+        self._announce()
+
+
+class ManagedPlannerNode(_Planner, LifecycleNode):
+    """PlannerNode as a lifecycle node: configure, activate, deactivate, cleanup, shutdown."""
+
+    def __init__(self, **kwargs):
+        """Create the node, unconfigured; kwargs go to rclpy.lifecycle.LifecycleNode."""
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare()
+        self.configure_error = ''
+
+    def on_configure(self, state):
+        """Validate and load the profile and create the interfaces; FAILURE with the reason."""
+        try:
+            self._load()
+        except (ValueError, TypeError) as err:
+            self.configure_error = f'configure failed, the node stays unconfigured: {err}'
+            self.get_logger().error(self.configure_error)
+            with self._lock:
+                self._patient = self._settings = None
+            return TransitionCallbackReturn.FAILURE
+        self.configure_error = ''
+        self._open(self.create_lifecycle_publisher)
+        self._announce()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        """Open ~/plan and activate the trajectory and path publishers."""
+        result = super().on_activate(state)
+        with self._lock:
+            self._active = result == TransitionCallbackReturn.SUCCESS
+        return result
+
+    def on_deactivate(self, state):
+        """Make ~/plan answer ERROR "planner inactive"; publish no trajectory or path."""
+        with self._publishing, self._lock:
+            self._active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        """Release the interfaces and the loaded profile."""
+        self._release()
+        with self._lock:
+            self._patient = self._settings = self._memory = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state):
+        """Release everything, from whichever state."""
+        return self.on_cleanup(state)
+
+    def destroy_publisher(self, publisher):
+        """Destroy a publisher, lifecycle ones included (they are managed entities)."""
+        if publisher in self._managed_entities:
+            return self.destroy_lifecycle_publisher(publisher)
+        return super().destroy_publisher(publisher)
+
+
+def is_managed(context=None):
+    """
+    Tell whether the ``managed`` parameter of this node is true in its ROS arguments.
+
+    A short-lived probe node of the same name (no parameter services, no
+    rosout) reads it, so --params-file sections and -p overrides count alike.
+    """
+    probe = Node(NODE_NAME, context=context, start_parameter_services=False,
+                 enable_rosout=False)
+    try:
+        return bool(probe.declare_parameter('managed', False).value)
+    finally:
+        probe.destroy_node()
+
+
+def make_node(**kwargs):
+    """Create the planner node the ``managed`` parameter asks for."""
+    cls = ManagedPlannerNode if is_managed(kwargs.get('context')) else PlannerNode
+    return cls(**kwargs)
+
+
 def main(args=None):
     """Run the rehab_traj_planner node until shutdown; return the exit code."""
-    return run_node(PlannerNode, args)
+    return run_node(make_node, args)

@@ -22,7 +22,8 @@ from numpy.polynomial import legendre
 from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, inverse_dynamics_partials
 from rehab_traj_planner.model.kinematics import UnreachableError
 from rehab_traj_planner.model.muscles import passive_force
-from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion
+from rehab_traj_planner.solvers.problem import (JointSolution, minimum_jerk_motion, past,
+                                                TIME_LIMIT_MESSAGE)
 from scipy.optimize import minimize
 
 
@@ -333,7 +334,7 @@ def _initial_coefficients(path):
     return _fit_operator(path.terms, path.quadrature_nodes) @ (q - base[0])
 
 
-def _newton(path, terms, c, max_iterations, tol):
+def _newton(path, terms, c, max_iterations, tol, deadline=None):
     """
     Minimise by Newton's method with Armijo backtracking.
 
@@ -345,6 +346,8 @@ def _newton(path, terms, c, max_iterations, tol):
     for it in range(max_iterations + 1):
         cost, grad, gauss_newton, hess = current
         history.append({'iteration': it, 'cost': cost})
+        if it > 0 and past(deadline):
+            return c, cost, it, False, history, TIME_LIMIT_MESSAGE
         step = None
         for matrix in (hess, gauss_newton):
             if matrix is None:
@@ -379,7 +382,11 @@ def _newton(path, terms, c, max_iterations, tol):
     return c, cost, max_iterations, False, history, 'iteration limit reached'
 
 
-def _constrained(path, terms, c, check_tt):
+class _TimeUp(Exception):
+    """The deadline passed inside SLSQP."""
+
+
+def _constrained(path, terms, c, check_tt, deadline=None):
     """
     Re-solve with the range of motion as linear constraints on c (SLSQP).
 
@@ -406,13 +413,18 @@ def _constrained(path, terms, c, check_tt):
     shape = c.shape
 
     def fun(x):
+        if past(deadline):
+            raise _TimeUp
         cost, grad, _, _ = terms(path, x.reshape(shape), 1)
         return cost, grad
 
-    result = minimize(fun, c.ravel(), jac=True, method='SLSQP',
-                      constraints=[{'type': 'ineq', 'fun': lambda x: a_mat @ x - b_vec,
-                                    'jac': lambda x: a_mat}],
-                      options={'maxiter': 500, 'ftol': 1e-14})
+    try:
+        result = minimize(fun, c.ravel(), jac=True, method='SLSQP',
+                          constraints=[{'type': 'ineq', 'fun': lambda x: a_mat @ x - b_vec,
+                                        'jac': lambda x: a_mat}],
+                          options={'maxiter': 500, 'ftol': 1e-14})
+    except _TimeUp:
+        return c, math.nan, 0, False, TIME_LIMIT_MESSAGE
     c_new = result.x.reshape(shape)
     feasible = bool(np.all(a_mat @ result.x - b_vec >= -1e-9))
     return c_new, float(result.fun), int(result.nit), bool(result.success) and feasible, \
@@ -432,12 +444,14 @@ def default_terms(problem):
 
 
 def solve_fast(problem, *, terms=None, max_iterations=None, tol=1e-10,
-               check_times=None):
+               check_times=None, deadline=None):
     """
     Solve the minimum-torque (or torque-change) reach to convergence in milliseconds.
 
     ``check_times`` (s) are the times at which the range of motion must hold,
-    besides a dense grid; planning passes the output sample times.
+    besides a dense grid; planning passes the output sample times. Past
+    ``deadline`` (time.perf_counter() s) it stops, converged=False, with
+    message TIME_LIMIT_MESSAGE.
     """
     if problem.cost not in _COST_TERMS:
         raise ValueError(f"the fast solver optimises 'torque' and 'torque_change', "
@@ -451,14 +465,15 @@ def solve_fast(problem, *, terms=None, max_iterations=None, tol=1e-10,
         max_iterations = 50 if problem.cost == 'torque' else 200
     terms_of = _COST_TERMS[problem.cost]
     c = _initial_coefficients(path)
-    c, cost, iterations, ok, history, message = _newton(path, terms_of, c, max_iterations, tol)
+    c, cost, iterations, ok, history, message = _newton(path, terms_of, c, max_iterations, tol,
+                                                       deadline)
     check = np.linspace(0.0, 1.0, 201)
     if check_times is not None:
         check = np.union1d(check, np.clip(np.asarray(check_times) / problem.duration, 0, 1))
     base, phi = path.design(check, 1)
     q_check = base[0] + phi[0] @ c
     if ok and (np.any(q_check < problem.rom_lower) or np.any(q_check > problem.rom_upper)):
-        c, cost, extra, ok, message = _constrained(path, terms_of, c, check)
+        c, cost, extra, ok, message = _constrained(path, terms_of, c, check, deadline)
         iterations += extra
         history.append({'iteration': iterations, 'cost': cost, 'constrained': True})
         message = 'converged on the range-of-motion boundary' if ok else message

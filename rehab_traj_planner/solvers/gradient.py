@@ -34,7 +34,7 @@ from rehab_traj_planner.model.kinematics import UnreachableError
 from rehab_traj_planner.model.muscles import force_scales
 from rehab_traj_planner.solvers.interpolation import QuinticHermite
 from rehab_traj_planner.solvers.problem import (JointSolution, minimum_jerk_motion,
-                                                minimum_jerk_profile)
+                                                minimum_jerk_profile, past, TIME_LIMIT_MESSAGE)
 from scipy.linalg import solveh_banded
 
 DEFAULT_STEPS = 300          # grid intervals: J within ~5e-8 of its h -> 0 limit
@@ -369,7 +369,7 @@ def _check_arguments(problem, n_steps, weight, epsilon, max_iterations, tol_psi,
 
 def solve_gradient(problem, *, n_steps=None, weight=None, epsilon=DEFAULT_EPSILON,
                    max_iterations=DEFAULT_MAX_ITERATIONS, tol_psi=DEFAULT_TOL_PSI,
-                   tol_grad=DEFAULT_TOL_GRAD, record_every=0):
+                   tol_grad=DEFAULT_TOL_GRAD, record_every=0, deadline=None):
     """
     Minimise J = int tau^T tau dt (eq. 22) by the first-order gradient algorithm (App. B).
 
@@ -402,6 +402,8 @@ def solve_gradient(problem, *, n_steps=None, weight=None, epsilon=DEFAULT_EPSILO
     carries ``grid_time`` (N+1,), ``grid_torque`` (N+1, 2), ``grid_state``
     (N+1, 4) and ``solve_time`` (s). A run that does not converge returns
     converged=False and says why; ValueError is raised for bad arguments only.
+    Past ``deadline`` (time.perf_counter() s) it stops between iterations with
+    message TIME_LIMIT_MESSAGE.
     """
     clock = time.perf_counter()
     n = DEFAULT_STEPS if n_steps is None else n_steps
@@ -466,6 +468,8 @@ def solve_gradient(problem, *, n_steps=None, weight=None, epsilon=DEFAULT_EPSILO
         if psi_norm < tol_psi and stat < tol_grad:
             return _result(problem, t, current, history, clock, True,
                            f'converged in {iteration} iterations: {summary}{note}')
+        if past(deadline):
+            return _result(problem, t, current, history, clock, False, TIME_LIMIT_MESSAGE)
         if iteration >= max_iterations:
             return _result(problem, t, current, history, clock, False,
                            f'not converged within max_iterations = {max_iterations}: '

@@ -2,6 +2,7 @@
 
 from dataclasses import dataclass
 import math
+import time
 
 import numpy as np
 
@@ -84,6 +85,14 @@ def minimum_jerk_motion(problem, t, with_torque=True):
     q[:, 0] += 2.0 * math.pi * np.round((problem.start[0] - q[0, 0]) / (2.0 * math.pi))
     q[:, 0] = np.unwrap(q[:, 0])
     return q, qd, qdd, (problem.torque(q, qd, qdd) if with_torque else None)
+
+
+TIME_LIMIT_MESSAGE = 'time limit reached'   # a solver's message when its deadline passed
+
+
+def past(deadline):
+    """Tell whether a solver's ``deadline`` (time.perf_counter() s, None = none) has passed."""
+    return deadline is not None and time.perf_counter() > deadline
 
 
 @dataclass

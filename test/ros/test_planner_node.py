@@ -313,7 +313,7 @@ def test_start_from_the_latest_joint_state_matched_by_name(session):
     state = JointState(name=['wrist', 'elbow', 'shoulder'],
                        position=[0.3, float(q0[1]), float(q0[0])], velocity=[0.0, 0.0, 0.0])
     publisher.publish(state)
-    wait_until(lambda: rig.planner._joint_state is not None, 5.0)
+    wait_until(lambda: rig.planner.latest_joint_state() is not None, 5.0)
     goal = hand(NORMAL, 'T2')
     seen = rig.client.count('trajectories')
     response, status = rig.plan(None, goal)
@@ -327,13 +327,13 @@ def test_start_from_the_latest_joint_state_matched_by_name(session):
     # A moving arm is no start for a rest-to-rest reach.
     state.velocity = [0.0, 0.5, 0.0]
     publisher.publish(state)
-    wait_until(lambda: list(rig.planner._joint_state.velocity)[1] == 0.5, 5.0)
+    wait_until(lambda: list(rig.planner.latest_joint_state().velocity)[1] == 0.5, 5.0)
     _, status = rig.plan(None, goal)
     assert status.level == DiagnosticStatus.ERROR and 'the arm is moving' in status.message
     state.name = ['shoulder', 'knee']
     state.position, state.velocity = [0.1, 0.2], []
     publisher.publish(state)
-    wait_until(lambda: 'knee' in rig.planner._joint_state.name, 5.0)
+    wait_until(lambda: 'knee' in rig.planner.latest_joint_state().name, 5.0)
     _, status = rig.plan(None, goal)
     assert "joint_states has no joint 'elbow'" in status.message
 
