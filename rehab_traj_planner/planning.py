@@ -127,28 +127,29 @@ def _check_envelope(patient, q, qd, duration=None):
                 f'give the reach more time{shortest}')
 
 
-def check_envelope(patient, t, q, qd, effort=None):
+def check_envelope(patient, t, q, qd, effort=None, qdd=None):
     """
     Raise PlanningError unless every sample is inside the patient's safety envelope.
 
-    The samples (times t, s; q, rad; qd, rad/s; effort, N m or None) must be
-    finite, inside the range of motion and the joint-speed limit, and
-    |effort| within the robot's torque limit. The node's pre-publish gate
-    and the mock robot apply it to the trajectory as published.
+    The samples (times t, s; q, rad; qd, rad/s; effort, N m, and qdd,
+    rad/s^2, each optional) must be finite, inside the range of motion and
+    the joint-speed limit, and |effort| within the robot's torque limit.
+    The node's pre-publish gate and the mock robot apply it to the
+    trajectory as published.
     """
-    arrays = [np.asarray(a, dtype=float) for a in (t, q, qd) + (() if effort is None
-                                                                   else (effort,))]
+    arrays = [np.asarray(a, dtype=float) for a in (t, q, qd, effort, qdd) if a is not None]
     if not all(np.all(np.isfinite(a)) for a in arrays):
         raise PlanningError('the trajectory is not finite')
     _check_envelope(patient, arrays[1], arrays[2], float(arrays[0][-1]))
     if effort is not None:
+        effort = arrays[3]
         limit = np.asarray(patient.max_robot_torque, dtype=float)
-        excess = np.abs(arrays[3]) - limit
+        excess = np.abs(effort) - limit
         if np.any(excess > 1e-12):
             j = int(np.argmax(np.max(excess, axis=0)))
             raise PlanningError(
                 f"the trajectory's {('shoulder', 'elbow')[j]} effort "
-                f'{float(np.max(np.abs(arrays[3][:, j]))):.2f} N m exceeds the robot\'s torque '
+                f"{float(np.max(np.abs(effort[:, j]))):.2f} N m exceeds the robot's torque "
                 f'limit {limit[j]:.2f} N m')
 
 

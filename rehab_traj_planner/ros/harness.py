@@ -218,6 +218,7 @@ class PlannerClient(Node):
                                      QoSProfile(depth=1000))
         self.plan_client = self.create_client(GetPlan, f'{planner}/plan')
         self.reset_client = self.create_client(Trigger, f'{robot}/reset')
+        self.stop_client = self.create_client(Trigger, f'{robot}/stop')
         self.reset_adaptation_client = self.create_client(
             Trigger, f'{planner}/reset_adaptation')
 

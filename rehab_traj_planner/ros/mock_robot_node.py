@@ -5,8 +5,14 @@ It closes the loop for tests and the demo without hardware:
 
 * subscribes ``rehab_traj_planner/joint_trajectory`` (the planner's
   ``~/joint_trajectory`` in the same namespace; remap it for another
-  planner). Trajectories are checked with joint_trajectory_controller's
-  acceptance rules; a new one replaces the one being executed.
+  planner). A trajectory is refused, as a real controller would, when it
+  fails joint_trajectory_controller's acceptance rules or leaves the
+  profile's safety envelope (planning.check_envelope: finite, inside the
+  range of motion and the joint-speed limit, |effort| within the robot's
+  torque limit; speeds from finite differences when the trajectory has
+  none): the reason is logged and reported as ERROR on ``/diagnostics``,
+  and the arm keeps doing what it did. A new trajectory replaces the one
+  being executed.
 * simulates the arm with the patient's passive muscles (simulation.py):
   the simulated patient's own torque follows the plan within their capacity
   (``simulated_patient.capacity_scale`` x the profile's voluntary capacity),
@@ -26,7 +32,9 @@ It closes the loop for tests and the demo without hardware:
   trajectory's sample times; ros_conversions.tracking_report_to_msg) and a
   status on ``/diagnostics``;
 * service ``~/reset`` (std_srvs/srv/Trigger) puts the arm at rest at
-  ``initial_position`` (the simulation's reset; set that parameter first).
+  ``initial_position`` (the simulation's reset; set that parameter first);
+* service ``~/stop`` (std_srvs/srv/Trigger) abandons the trajectory being
+  executed, mid-way, and holds the current posture (no trial report).
 
 The patient parameters are those of the planner (patient.PARAMETERS); they
 come from ``--params-file`` (a ``/**`` or ``mock_robot`` section), from
@@ -43,6 +51,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from rehab_traj_planner.assist.simulation import ArmSimulation, HOLD_BLOCK, Impedance, Reference
 from rehab_traj_planner.model.patient import patient_from_parameters, read_parameter_file
+from rehab_traj_planner.planning import check_envelope, PlanningError
 from rehab_traj_planner.ros.conversions import (
     diagnostic_array, float_array, joint_trajectory_to_arrays, parameter_descriptor,
     parameter_values, patient_parameter_descriptors, patient_parameter_values,
@@ -122,6 +131,7 @@ class MockRobotNode(Node):
         self._last_stamp = None
         self._next_publish = 0.0
         self.trials = 0
+        self.rejected = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._state_pub = self.create_publisher(JointState, 'joint_states', 10)
@@ -130,6 +140,7 @@ class MockRobotNode(Node):
         self.create_subscription(JointTrajectory, 'rehab_traj_planner/joint_trajectory',
                                  self._on_trajectory, 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(Trigger, '~/stop', self._on_stop)
         self._timer = self.create_timer(1.0 / self._values['publish_rate'], self._on_timer)
         self.get_logger().info(
             f"simulating patient '{patient.name}' at {self.sim.rate:.0f} Hz, real-time factor "
@@ -244,18 +255,32 @@ class MockRobotNode(Node):
             reports = self.sim.advance_to(self._target, self._on_block)
             self._publish_reports(reports)
 
+    def _refuse(self, reason):
+        """Log why a trajectory is not executed and report it as ERROR on /diagnostics."""
+        message = f'trajectory rejected: {reason}'
+        self.get_logger().error(message)
+        self.rejected += 1
+        self._diagnostics_pub.publish(diagnostic_array(
+            self._stamp(), STATUS_NAME, self.get_fully_qualified_name(), DiagnosticStatus.ERROR,
+            message, {'reason': reason, 'rejected': self.rejected,
+                      'patient': self.sim.patient.name}))
+
     def _on_trajectory(self, msg):
         with self._lock:
             names = list(self._values['joint_names'])
             errors = validate_trajectory_msg(msg, names)
             if errors:
-                self.get_logger().error(f'trajectory rejected: {errors[0]}')
+                self._refuse(errors[0])
                 return
             try:
                 t, q, qd, qdd, effort = joint_trajectory_to_arrays(msg, names)
+                speed = qd
+                if speed is None:    # a controller would interpolate; estimate the speeds
+                    speed = np.gradient(q, t, axis=0) if t.size > 1 else np.zeros_like(q)
+                check_envelope(self.sim.patient, t, q, speed, effort, qdd)
                 reference = Reference.from_state(t, q, qd, qdd, effort, self.sim.q, self.sim.qd)
-            except ValueError as err:
-                self.get_logger().error(f'trajectory rejected: {err}')
+            except (ValueError, PlanningError) as err:
+                self._refuse(str(err))
                 return
             if self.sim.busy:
                 self.get_logger().warn('a new trajectory replaces the one being executed')
@@ -275,6 +300,18 @@ class MockRobotNode(Node):
         response.success = True
         response.message = (f'arm at rest at {math.degrees(q[0]):.1f}, '
                             f'{math.degrees(q[1]):.1f} deg')
+        return response
+
+    def _on_stop(self, request, response):
+        with self._lock:
+            moving = self.sim.busy
+            self.sim.reset(self.sim.q.copy(), self.sim.qd.copy())   # hold here, drop the trial
+            self._publish_state()
+            q = self.sim.q
+        response.success = True
+        response.message = (f"{'stopped mid-trajectory' if moving else 'no trajectory running'}"
+                            f': holding {math.degrees(q[0]):.1f}, {math.degrees(q[1]):.1f} deg')
+        self.get_logger().info(response.message)
         return response
 
 

@@ -112,6 +112,7 @@ STATUS_NAME = 'rehab_traj_planner: plan'
 MIN_DURATION = 0.05      # s, plan_reach's shortest reach
 MIN_OUTPUT_RATE = 20.0   # Hz, see the output_rate description
 GRADIENT_COSTS = ('torque', 'jerk')   # the gradient solver's cost; jerk is a closed form
+PLAN_QUEUE = 1000        # ~/plan requests held while earlier ones solve (services_default: 10)
 MAX_PENDING = 32         # published trajectories awaiting their tracking report
 # Parameters whose change alters the required torque or the assistance: the
 # learned assistance is forgotten when any of them changes.
@@ -336,6 +337,7 @@ class _Planner:
             self.create_subscription(JointTrajectory, 'tracking_error', self._on_tracking_error,
                                      10, callback_group=groups['inputs']),
             self.create_service(GetPlan, '~/plan', self._on_plan,
+                                qos_profile=QoSProfile(depth=PLAN_QUEUE),
                                 callback_group=groups['plan']),
             self.create_service(Trigger, '~/reset_adaptation', self._on_reset_adaptation,
                                 callback_group=groups['services']),
@@ -512,7 +514,7 @@ class _Planner:
 
     @staticmethod
     def _current_posture(patient, settings, joint_state):
-        """The arm's posture from the latest joint_states, if fresh, valid and at rest."""
+        """Return the arm's posture from the latest joint_states: fresh, valid, at rest."""
         if joint_state is None:
             raise RequestError('no joint_states received yet: cannot start from the '
                                "arm's current posture")
@@ -601,8 +603,8 @@ class _Planner:
         joint_trajectory_controller's acceptance rules.
         """
         try:
-            t, q, qd, _, effort = joint_trajectory_to_arrays(trajectory, settings.joint_names)
-            check_envelope(patient, t, q, qd, effort)
+            t, q, qd, qdd, effort = joint_trajectory_to_arrays(trajectory, settings.joint_names)
+            check_envelope(patient, t, q, qd, effort, qdd)
         except (ValueError, PlanningError) as err:
             raise PlanningError(f'refusing to publish: {err}') from None
         errors = validate_trajectory_msg(trajectory, list(settings.joint_names),

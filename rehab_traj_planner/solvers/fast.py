@@ -465,8 +465,8 @@ def solve_fast(problem, *, terms=None, max_iterations=None, tol=1e-10,
         max_iterations = 50 if problem.cost == 'torque' else 200
     terms_of = _COST_TERMS[problem.cost]
     c = _initial_coefficients(path)
-    c, cost, iterations, ok, history, message = _newton(path, terms_of, c, max_iterations, tol,
-                                                       deadline)
+    c, cost, iterations, ok, history, message = _newton(
+        path, terms_of, c, max_iterations, tol, deadline)
     check = np.linspace(0.0, 1.0, 201)
     if check_times is not None:
         check = np.union1d(check, np.clip(np.asarray(check_times) / problem.duration, 0, 1))
