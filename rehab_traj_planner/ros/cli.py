@@ -18,9 +18,17 @@ PATIENT_FILES = ('normal', 'flexor_tightness')
 
 
 def serve(argv):
-    """Run the planner node (`ros2 run rehab_traj_planner planner_node`); returns the exit code."""
+    """
+    Run the planner node (`ros2 run rehab_traj_planner planner_node`); returns the exit code.
+
+    ``--managed`` runs the lifecycle node, as ``--ros-args -p managed:=true`` does.
+    """
     from rehab_traj_planner.ros.planner_node import main
-    return main(['rehab_traj_planner'] + list(argv or []))
+    argv = list(argv or [])
+    if '--managed' in argv[:argv.index('--ros-args') if '--ros-args' in argv else None]:
+        argv.remove('--managed')
+        argv += ['--ros-args', '-p', 'managed:=true']
+    return main(['rehab_traj_planner'] + argv)
 
 
 def mock_robot(argv):

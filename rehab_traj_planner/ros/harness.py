@@ -88,6 +88,15 @@ def stop_process(process, timeout=15.0):
         return process.wait()
 
 
+def finish_process(process, log):
+    """Stop a node process (stop_process) and return (exit code, what it wrote to ``log``)."""
+    code = stop_process(process)
+    log.seek(0)
+    output = log.read()
+    log.close()
+    return code, output
+
+
 def session_domain_id(salt=0):
     """Return a ROS domain id (1..100) from the process id, to keep test runs apart."""
     return 1 + (os.getpid() + int(salt)) % 100

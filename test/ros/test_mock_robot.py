@@ -259,3 +259,78 @@ def test_the_patient_file_parameter_sets_the_simulated_patient(session):
         assert robot.patient.muscles_enabled == FLEXOR_TIGHTNESS.muscles_enabled
     finally:
         robot.destroy_node()
+
+
+def _trajectory(t, q, qd=None, effort=None):
+    """Build a JointTrajectory of the given points (the controller's rules are not checked)."""
+    from trajectory_msgs.msg import JointTrajectoryPoint
+    from rehab_traj_planner.ros.conversions import duration_msg
+    msg = JointTrajectory(joint_names=list(JOINTS))
+    for i, ti in enumerate(t):
+        point = JointTrajectoryPoint(positions=[float(v) for v in q[i]],
+                                     time_from_start=duration_msg(float(ti)))
+        if qd is not None:
+            point.velocities = [float(v) for v in qd[i]]
+        if effort is not None:
+            point.effort = [float(v) for v in effort[i]]
+        msg.points.append(point)
+    return msg
+
+
+def test_the_mock_robot_refuses_what_leaves_the_envelope_and_says_so(session):
+    loop = Loop(session, NORMAL)
+    loop.place('S2')
+    publisher = loop.client.create_publisher(JointTrajectory,
+                                             'rehab_traj_planner/joint_trajectory', 10)
+    assert wait_until(lambda: publisher.get_subscription_count() >= 1, 10.0)
+    s2 = np.array(POSTURES['S2'])
+    t = np.linspace(0.0, 2.0, 21)
+    ramp = 0.5 - 0.5 * np.cos(np.pi * t / 2.0)            # rest to rest
+    far = s2 + np.outer(ramp, np.radians([200.0, 0.0]) - [s2[0], 0.0])   # shoulder to 200 deg
+    fast = s2 + np.outer(ramp, [0.5, 0.0])
+    fast_qd = np.outer(np.pi / 4.0 * np.sin(np.pi * t / 2.0), [0.5, 0.0])
+    fast_qd[:, 0] *= 80.0                                 # 31 rad/s: beyond 2 pi rad/s
+    strong = np.tile([30.0, 0.0], (t.size, 1))            # beyond the 15 N m shoulder limit
+    cases = [(_trajectory(t, far), "above this patient's range"),
+             (_trajectory(t, fast, fast_qd), "above this patient's limit"),
+             (_trajectory(t, fast, np.zeros_like(fast), strong), "robot's torque limit"),
+             (JointTrajectory(joint_names=list(JOINTS)), 'Empty trajectory received.')]
+    for msg, reason in cases:
+        count = loop.client.count('trial_status')
+        trials = loop.robot.trials
+        publisher.publish(msg)
+        assert loop.client.wait_for_count('trial_status', count + 1, 5.0)
+        status = loop.client.last('trial_status')
+        assert status.level == DiagnosticStatus.ERROR
+        assert reason in status.message, (reason, status.message)
+        assert loop.robot.trials == trials and not loop.robot.sim.busy
+        np.testing.assert_allclose(loop.robot.sim.q, s2, atol=1e-3)   # the arm stayed put
+    # A trajectory inside the envelope is executed.
+    count = loop.client.count('reports')
+    publisher.publish(_trajectory(t, fast, np.zeros_like(fast)))
+    assert loop.client.wait_for_count('reports', count + 1, 10.0)
+
+
+def test_stop_holds_the_current_posture_mid_trajectory(session):
+    loop = Loop(session, NORMAL, robot={'real_time_factor': 1.0})
+    loop.place('S1')
+    assert loop.client.stop_client.wait_for_service(timeout_sec=10.0)
+    reports = loop.client.count('reports')
+    response = loop.client.plan(loop.hand('S1'), loop.hand('T3'), duration=1.5)
+    assert len(response.plan.poses) > 0
+    assert wait_until(lambda: loop.robot.sim.busy, 5.0)
+    start = loop.robot.sim.time
+    assert wait_until(lambda: loop.robot.sim.time > start + 0.5, 10.0)
+    answer = loop.client.call(loop.client.stop_client, Trigger.Request())
+    assert answer.success and answer.message.startswith('stopped mid-trajectory')
+    with loop.robot._lock:
+        stopped = loop.robot.sim.q.copy()
+        assert not loop.robot.sim.busy
+    stopped_at = loop.robot.sim.time
+    assert wait_until(lambda: loop.robot.sim.time > stopped_at + 1.5, 10.0)
+    held = loop.robot.sim.q.copy()
+    goal, begin = np.array(POSTURES['T3']), np.array(POSTURES['S1'])
+    assert np.max(np.abs(held - stopped)) < np.radians(3.0)       # held where it stopped
+    assert np.max(np.abs(held - goal)) > np.radians(5.0)           # not at the goal
+    assert np.max(np.abs(held - begin)) > np.radians(5.0)          # it had moved
+    assert loop.client.count('reports') == reports                 # no trial report

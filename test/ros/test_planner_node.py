@@ -27,8 +27,8 @@ from rehab_traj_planner.ros.conversions import (check_planned_trajectory, diagno
                                                 joint_trajectory_to_arrays, path_to_arrays,
                                                 stamp_nanoseconds, tracking_report_to_msg,
                                                 validate_trajectory_msg)
-from rehab_traj_planner.ros.harness import (as_overrides, PlannerClient, RosSession,
-                                            session_domain_id, stop_process, wait_until)
+from rehab_traj_planner.ros.harness import (as_overrides, finish_process, PlannerClient,
+                                            RosSession, session_domain_id, wait_until)
 from rehab_traj_planner.ros.planner_node import PlannerNode
 from sensor_msgs.msg import JointState
 import yaml
@@ -399,10 +399,7 @@ def test_the_planner_runs_as_its_own_process(tmp_path):
         assert stamp_nanoseconds(response.plan.poses[-1].header.stamp) == 720_000_000
     finally:
         ros.close()
-        code = stop_process(process)
-        log.seek(0)
-        output = log.read()
-        log.close()
+        code, output = finish_process(process, log)
     assert code == 0, output
     assert 'plan request failed: goal (0.90, 0.10) m is out of reach' in output
 
