@@ -479,9 +479,6 @@ class _Planner:
         notes = {}
         start, goal = request.start, request.goal
         frame = settings.frame_id
-        tolerance = float(request.tolerance)
-        if not (math.isfinite(tolerance) and tolerance >= 0.0):
-            raise RequestError(f'tolerance must be a finite distance >= 0 m, got {tolerance}')
         if start.header.frame_id == '':
             q0 = self._current_posture(patient, settings, joint_state)
             notes['start_from'] = 'joint_states'
@@ -497,7 +494,7 @@ class _Planner:
                                f"plans in '{frame}'")
         _finite_pose(goal.pose, 'goal')
         p = goal.pose.position
-        q1, moved = resolve_goal(patient, (p.x, p.y), tolerance)
+        q1, moved = resolve_goal(patient, (p.x, p.y), request.tolerance)
         if moved > 0.0:
             notes['goal_moved'] = moved
         span = stamp_nanoseconds(goal.header.stamp) - stamp_nanoseconds(start.header.stamp)
