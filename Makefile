@@ -6,6 +6,7 @@
 #   make test        bootstrap .venv if needed, run the whole pytest suite
 #   make lint        only the ament_flake8 / ament_pep257 tests
 #   make demo | bench | reproduce
+#   make soak        2,000 plans through the service: memory and latency drift (not in CI)
 #   make demo BAG=DIR  also record the demo as a ROS 2 bag in DIR (new or empty)
 #   make constraints regenerate constraints.txt from the working .venv
 #   make clean       remove build/ install/ log/ out/ and caches (keeps .venv)
@@ -32,7 +33,7 @@ CONFIG_FILES := $(shell find config -type f 2>/dev/null)
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 
-.PHONY: all venv .venv test lint demo bench reproduce constraints clean distclean
+.PHONY: all venv .venv test lint demo bench soak reproduce constraints clean distclean
 
 all: test
 
@@ -62,6 +63,9 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(VPY) -m rehab_traj_planner.paper.bench
+
+soak: $(STAMP)
+	$(VPY) -m rehab_traj_planner.ros.bench --soak
 
 reproduce: $(STAMP)
 	$(VPY) -m rehab_traj_planner reproduce --out out/reproduce
