@@ -18,6 +18,7 @@ and the p99 latency of the last quarter against the first (target within
 
 import argparse
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -152,7 +153,7 @@ def soak(plans=SOAK_PLANS, patient=FLEXOR_TIGHTNESS, report=print, warmup=50):
                     latency.append(time.perf_counter() - began)
                 if not response.plan.poses:
                     client.wait_for_count('plan_status', count + 1, 5.0)
-                    reason = client.last('plan_status').message.split(':')[0]
+                    reason = re.sub(r'[-\d.]+', '#', client.last('plan_status').message)
                     reasons[reason] = reasons.get(reason, 0) + 1
             rss_end = resident_mb(server.pid)
     finally:

@@ -185,7 +185,9 @@ def test_the_gate_refuses_what_leaves_the_envelope_whatever_produced_it(session,
 def test_eight_clients_fifty_requests_each_while_the_profile_switches(session):
     from rclpy.qos import QoSProfile
     from trajectory_msgs.msg import JointTrajectory
-    rig = Rig(session, {'output_rate': 50.0})
+    # No time limit here: on a loaded machine a solve may take longer than 0.25 s, and
+    # this test is about concurrency (the limit has its own test).
+    rig = Rig(session, {'output_rate': 50.0, 'planning_time_limit': 0.0})
     clients = [rig.client.create_client(planner_node.GetPlan, 'rehab_traj_planner/plan',
                                         qos_profile=QoSProfile(depth=100))
                for _ in range(8)]
