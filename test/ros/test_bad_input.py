@@ -177,10 +177,9 @@ def _publish_state(rig, **fields):
                        velocity=[0.0, 0.0])
     for name, value in fields.items():
         setattr(state, name, value)
-    stamp = time.monotonic()
+    previous = rig.planner.latest_joint_state()
     rig.publisher.publish(state)
-    assert wait_until(lambda: rig.planner._joint_state is not None
-                      and rig.planner._joint_state[1] >= stamp, 5.0)
+    assert wait_until(lambda: rig.planner.latest_joint_state() is not previous, 5.0)
 
 
 def test_start_from_current_with_bad_joint_states(rig):
