@@ -18,7 +18,8 @@ from rehab_traj_planner.ros.harness import as_overrides, plan_request, wait_unti
 import rehab_traj_planner.ros.planner_node as planner_node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
-from test_planner_node import hand, Rig
+from test_planner_node import hand, report_of, Rig
+from trajectory_msgs.msg import JointTrajectory
 
 pytestmark = pytest.mark.ros
 
@@ -28,11 +29,14 @@ def test_parameters_inputs_and_services_are_served_while_a_plan_solves(session, 
     real = planner_node.plan_reach
 
     def slow_plan(*args, **kwargs):      # a deliberately slow plan: waits until released
-        solving.set()
-        release.wait(10.0)
+        if args[2] != 0.8:
+            solving.set()
+            release.wait(10.0)
         return real(*args, **kwargs)
     monkeypatch.setattr(planner_node, 'plan_reach', slow_plan)
     rig = Rig(session)
+    _, earlier = rig.trial('S1', 'T3', duration=0.8)      # awaits its tracking report
+    reports = rig.client.create_publisher(JointTrajectory, 'tracking_error', 10)
     remote = AsyncParameterClient(rig.client, 'rehab_traj_planner')
     assert remote.wait_for_services(timeout_sec=10.0)
     publisher = rig.client.create_publisher(JointState, 'joint_states', 10)
@@ -53,6 +57,9 @@ def test_parameters_inputs_and_services_are_served_while_a_plan_solves(session, 
             assert [v.string_value for v in future.result().values][0] == 'normal'
         publisher.publish(JointState(name=['shoulder', 'elbow'], position=[1.0, 1.2]))
         assert wait_until(lambda: rig.planner.latest_joint_state() is not None, 5.0)
+        assert wait_until(lambda: reports.get_subscription_count() > 0, 5.0)
+        reports.publish(report_of(earlier))
+        assert wait_until(lambda: rig.trials('S1', 'T3', 0.8) == 1, 5.0)
         assert rig.client.call(reset, Trigger.Request(), 5.0).success
         assert rig.planner.set_parameters([Parameter('assistance.level',
                                                      value=0.5)])[0].successful
@@ -184,7 +191,6 @@ def test_the_gate_refuses_what_leaves_the_envelope_whatever_produced_it(session,
 
 def test_eight_clients_fifty_requests_each_while_the_profile_switches(session):
     from rclpy.qos import QoSProfile
-    from trajectory_msgs.msg import JointTrajectory
     # No time limit here: on a loaded machine a solve may take longer than 0.25 s, and
     # this test is about concurrency (the limit has its own test).
     rig = Rig(session, {'output_rate': 50.0, 'planning_time_limit': 0.0})
