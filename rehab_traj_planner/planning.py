@@ -11,12 +11,15 @@ from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import forward_kinematics, hand_speed, UnreachableError
 from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.solvers.fast import solve_fast
+from rehab_traj_planner.solvers.gradient import solve_gradient
 from rehab_traj_planner.solvers.problem import (COSTS, minimum_jerk_motion, ReachProblem,
                                                 TIME_LIMIT_MESSAGE)
 
-SOLVERS = ('fast', 'gradient')
+SOLVER_FUNCTIONS = {'fast': solve_fast, 'gradient': solve_gradient}   # name -> JointSolution
+SOLVERS = tuple(SOLVER_FUNCTIONS)
 MAX_RATE = 10000.0
 ROM_SLACK = 1e-5   # rad (0.0006 deg) the solvers may overshoot the range between samples
+ROM_ROUND_OFF = 1e-12   # rad; a sample this close outside a bound is put on it, no more
 ENVELOPE_RATE = 1000.0   # Hz; the safety envelope is checked this densely
 
 
@@ -92,9 +95,9 @@ def _posture(value, name):
     return q
 
 
-def _check_envelope(patient, q, qd, duration=None):
+def _check_envelope(patient, q, qd, slack=ROM_SLACK, duration=None):
     """
-    Raise PlanningError if any sample leaves the range of motion or speed limit.
+    Raise PlanningError if any sample leaves the range of motion (by > slack) or speed limit.
 
     With the reach's ``duration`` (s) the speed-limit reason names the shortest
     feasible duration: the time-scaled motion q(t T / T') has joint speeds
@@ -106,7 +109,7 @@ def _check_envelope(patient, q, qd, duration=None):
                               (patient.rom_upper, 1.0, 'above')):
         excess = sign * (q - bound)
         worst = np.unravel_index(np.argmax(excess), excess.shape)
-        if excess[worst] > ROM_SLACK:
+        if excess[worst] > slack:
             raise PlanningError(
                 f'the plan takes the {joints[worst[1]]} to {math.degrees(q[worst]):.1f} deg, '
                 f"{word} this patient's range {math.degrees(patient.rom_lower[worst[1]]):.0f}.."
@@ -140,7 +143,8 @@ def check_envelope(patient, t, q, qd, effort=None, qdd=None):
     arrays = [np.asarray(a, dtype=float) for a in (t, q, qd, effort, qdd) if a is not None]
     if not all(np.all(np.isfinite(a)) for a in arrays):
         raise PlanningError('the trajectory is not finite')
-    _check_envelope(patient, arrays[1], arrays[2], float(arrays[0][-1]))
+    _check_envelope(patient, arrays[1], arrays[2], slack=ROM_ROUND_OFF,
+                    duration=float(arrays[0][-1]))
     if effort is not None:
         effort = arrays[3]
         limit = np.asarray(patient.max_robot_torque, dtype=float)
@@ -217,11 +221,8 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
         evaluate, value, iterations, message = _jerk_solution(problem)
         history = []
     else:
-        if solver == 'fast':
-            solution = solve_fast(problem, check_times=t, deadline=deadline)
-        else:
-            from rehab_traj_planner.solvers.gradient import solve_gradient
-            solution = solve_gradient(problem, deadline=deadline)
+        options = {'check_times': t} if solver == 'fast' else {}
+        solution = SOLVER_FUNCTIONS[solver](problem, deadline=deadline, **options)
         if not solution.converged and solution.message == TIME_LIMIT_MESSAGE:
             raise PlanningTimeout(f'no plan within {time_limit:g} s')
         if not solution.converged:
@@ -231,12 +232,16 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     solve_time = time.perf_counter() - began
     # The envelope must hold between the samples too, where a controller interpolates.
     dense = np.linspace(0.0, duration, max(t.size, int(ENVELOPE_RATE * duration) + 1))
-    _check_envelope(patient, *evaluate(dense)[:2], duration)
+    _check_envelope(patient, *evaluate(dense)[:2], duration=duration)
     q, qd, qdd = evaluate(t)
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
-    _check_envelope(patient, q, qd, duration)
-    q = np.clip(q, patient.rom_lower, patient.rom_upper)   # every sample inside, exactly
+    # The published samples: inside but for round-off, which alone is put on the bound
+    # (no clip that could hide a larger excess from a test).
+    _check_envelope(patient, q, qd, slack=ROM_ROUND_OFF, duration=duration)
+    lower, upper = patient.rom_lower, patient.rom_upper
+    q = np.where((q < lower) & (q >= lower - ROM_ROUND_OFF), lower, q)
+    q = np.where((q > upper) & (q <= upper + ROM_ROUND_OFF), upper, q)
     tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
     hand = forward_kinematics(patient.arm, q)
     speed = hand_speed(patient.arm, q, qd)

@@ -56,7 +56,8 @@ def run_node(make_node, args=None):
     Spin one node made by ``make_node()`` (a node class) in the default context until shutdown.
 
     The body of each node's main(); returns the process exit code (1 when the
-    node refuses its parameters).
+    node refuses its parameters). The executor is multi-threaded: a service
+    that waits on subscriptions (the planner's ~/identify) needs it.
     """
     rclpy.init(args=args)
     code = 0

@@ -24,6 +24,8 @@ Interfaces (relative names resolve in the node's namespace):
   the trial-to-trial adaptation of the assistance. A report names its reach
   by the planned positions it carries; it trains only the published
   trajectory of that reach still awaiting its report.
+* service ``~/identify`` (std_srvs/srv/Trigger): measure static holds and
+  identify the passive muscles (ros/identification.py, parameters identify.*).
 * service ``~/reset_adaptation`` (std_srvs/srv/Trigger): forget what was
   learned. That is also done whenever a parameter changes that alters the
   required torque or the assistance: ``patient_name``, ``arm.*``,
@@ -66,12 +68,16 @@ makes the active check and a plan's publications one step, so a planner
 deactivated (managed node) publishes nothing afterwards; a tracking report
 that comes back while publish() runs takes only the first.
 
-Managed node (``managed:=true``, ManagedPlannerNode, a rclpy LifecycleNode
+Managed node (``managed:=true``, managed_planner_node.ManagedPlannerNode, a
+rclpy LifecycleNode
 with the same name, services and topics): configure validates and loads
 the profile and creates the interfaces (failing that it stays unconfigured
 and logs the reason); activate opens ~/plan and the trajectory and path
 publishers; while inactive ~/plan answers ERROR "planner inactive" and
-publishes no trajectory; cleanup and shutdown release everything.
+publishes no trajectory; cleanup and shutdown release the publishers,
+subscriptions and services (the profile is reloaded on configure).
+~/identify (ros/identification.py) is created on the first configure and
+kept: while the planner is inactive it cannot publish, and answers failure.
 """
 
 from dataclasses import dataclass
@@ -87,7 +93,6 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
-from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile
 from rehab_traj_planner.assist.assistance import (AdaptationMemory, assistance_shortfall,
@@ -95,23 +100,21 @@ from rehab_traj_planner.assist.assistance import (AdaptationMemory, assistance_s
 from rehab_traj_planner.model.goals import resolve_goal, resolve_start
 from rehab_traj_planner.model.patient import PARAMETER_SPECS, patient_from_parameters
 from rehab_traj_planner.model.postures import default_duration
-from rehab_traj_planner.planning import check_envelope, plan_reach, PlanningError, SOLVERS
+from rehab_traj_planner.planning import check_envelope, plan_reach, PlanningError
 from rehab_traj_planner.ros.conversions import (
     declare_patient_parameters, diagnostic_array, hand_path_to_path, joint_state_arrays,
     joint_trajectory_to_arrays, MessageCache, parameter_descriptor, parameter_values,
-    patient_parameter_values, plan_to_joint_trajectory, python_value, stamp_nanoseconds,
+    patient_parameter_values, plan_to_joint_trajectory, stamp_nanoseconds,
     tracking_error_from_msg, tracking_set_point_from_msg, validate_trajectory_msg)
 from rehab_traj_planner.ros.harness import run_node
-from rehab_traj_planner.solvers.problem import COSTS
+from rehab_traj_planner.ros.identification import HoldIdentifier
+from rehab_traj_planner.ros.planner_settings import NODE_PARAMETERS, Settings
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 NODE_NAME = 'rehab_traj_planner'
 STATUS_NAME = 'rehab_traj_planner: plan'
-MIN_DURATION = 0.05      # s, plan_reach's shortest reach
-MIN_OUTPUT_RATE = 20.0   # Hz, see the output_rate description
-GRADIENT_COSTS = ('torque', 'jerk')   # the gradient solver's cost; jerk is a closed form
 PLAN_QUEUE = 1000        # ~/plan requests held while earlier ones solve (services_default: 10)
 MAX_PENDING = 32         # published trajectories awaiting their tracking report
 # Parameters whose change alters the required torque or the assistance: the
@@ -123,114 +126,6 @@ SAFETY_LIMITS = ('range_of_motion.lower', 'range_of_motion.upper', 'max_joint_ve
 # One mutually exclusive callback group each; the node's default group serves parameters.
 CALLBACK_GROUPS = ('plan', 'inputs', 'services')
 INACTIVE = 'planner inactive'
-
-# name: (default, kind, description, minimum, maximum, read_only)
-NODE_PARAMETERS = {
-    'joint_names': (['shoulder', 'elbow'], 'string[]',
-                    'Names of the shoulder and elbow joints in JointTrajectory and joint_states.',
-                    -math.inf, math.inf, True),
-    'frame_id': ('shoulder', 'string',
-                 'Frame of the request and path hand positions: the shoulder frame (x, y in m).',
-                 -math.inf, math.inf, True),
-    'default_duration': (0.0, 'double',
-                         'Reach duration, s, when the request stamps give none; 0 uses Table 5 '
-                         '(its duration for a paper reach, else the law fitted to it). '
-                         'Otherwise 0.05..20 s, the durations the planner can plan: values '
-                         'between 0 and 0.05 s are rejected.',
-                         0.0, 20.0, False),
-    'output_rate': (100.0, 'double',
-                    'Sample rate of the published trajectory and path, Hz, at least 20: a '
-                    'joint_trajectory_controller interpolates between the published samples '
-                    'with splines, and between samples much further apart the interpolated '
-                    "motion can overshoot the patient's range of motion that the plan itself "
-                    'keeps.',
-                    MIN_OUTPUT_RATE, 1000.0, False),
-    'output_effort': (True, 'bool',
-                      'Fill JointTrajectory effort with the assist-as-needed robot torque; false '
-                      'for a position-only controller, which rejects effort.',
-                      -math.inf, math.inf, False),
-    'solver': ('fast', 'string',
-               "Optimal-control solver: 'fast' or 'gradient' (the paper's, Appendix B). The "
-               "gradient algorithm implements the 'torque' cost only: with it, cost 'jerk' (a "
-               "closed form, no solver needed) is accepted and 'torque_change' is rejected.",
-               -math.inf, math.inf, False),
-    'cost': ('torque', 'string',
-             "Cost: 'torque' (the paper's), 'torque_change' (solver 'fast' only) or 'jerk' "
-             '(the minimum-jerk hand path, a closed form for either solver).',
-             -math.inf, math.inf, False),
-    'start_velocity_tolerance': (0.1, 'double',
-                                 'Largest joint speed, rad/s, at which a start from '
-                                 'joint_states still counts as at rest.', 0.0, 10.0, False),
-    'adaptation_key_tolerance': (0.02, 'double',
-                                 'Two requests are the same reach for the adaptation when '
-                                 'their start and goal joints agree within this, rad.',
-                                 0.0, 0.5, False),
-    'planning_time_limit': (0.25, 'double',
-                            'Longest a solve may take, s; a request not solved in time fails '
-                            'with ERROR "no plan within ... s" and publishes nothing. 0: no '
-                            'limit.', 0.0, 60.0, False),
-    'joint_state_timeout': (0.5, 'double',
-                            'Oldest joint_states (by receipt time), s, a start from the '
-                            "arm's current posture may use; older ones are refused.",
-                            0.001, 60.0, False),
-    'lock_safety_limits': (False, 'bool',
-                           'Make the safety limits read-only for the life of the node: '
-                           'range_of_motion.lower/upper, max_joint_velocity, max_excursion, '
-                           'hand_corridor and assistance.max_robot_torque (those the profile '
-                           'has). Set at start-up only.', -math.inf, math.inf, True),
-    'managed': (False, 'bool',
-                'Run as a lifecycle (managed) node: configure, activate, deactivate, cleanup '
-                'and shutdown through lifecycle_msgs services. Set at start-up only.',
-                -math.inf, math.inf, True),
-}
-SETTINGS_DOUBLES = ('default_duration', 'output_rate', 'start_velocity_tolerance',
-                    'adaptation_key_tolerance', 'planning_time_limit', 'joint_state_timeout')
-
-
-@dataclass(frozen=True)
-class Settings:
-    """The node's own parameters, validated; one immutable snapshot."""
-
-    joint_names: tuple
-    frame_id: str
-    default_duration: float
-    output_rate: float
-    output_effort: bool
-    solver: str
-    cost: str
-    start_velocity_tolerance: float
-    adaptation_key_tolerance: float
-    planning_time_limit: float
-    joint_state_timeout: float
-
-    @classmethod
-    def from_values(cls, values):
-        """Validate a mapping of node parameter values; raise ValueError with the reason."""
-        names = tuple(python_value(values['joint_names']))
-        if len(names) != 2 or len(set(names)) != 2 or not all(names):
-            raise ValueError(f'joint_names must be two different names, got {list(names)}')
-        if not values['frame_id']:
-            raise ValueError('frame_id must not be empty')
-        if values['solver'] not in SOLVERS:
-            raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, "
-                             f"got '{values['solver']}'")
-        if values['cost'] not in COSTS:
-            raise ValueError(f"cost must be one of {', '.join(COSTS)}, got '{values['cost']}'")
-        if values['solver'] == 'gradient' and values['cost'] not in GRADIENT_COSTS:
-            raise ValueError(f"solver 'gradient' implements the 'torque' cost (and 'jerk' is a "
-                             f"closed form), not '{values['cost']}': use solver 'fast' for it")
-        for name in SETTINGS_DOUBLES:
-            value = values[name]
-            low, high = NODE_PARAMETERS[name][3:5]
-            if not (math.isfinite(value) and low <= value <= high):
-                raise ValueError(f'{name} = {value} must be in [{low:g}, {high:g}]')
-        if 0.0 < values['default_duration'] < MIN_DURATION:
-            raise ValueError(f"default_duration = {values['default_duration']:g} s is too short: "
-                             f'0 (Table 5) or {MIN_DURATION:g}..20 s')
-        doubles = {name: float(values[name]) for name in SETTINGS_DOUBLES}
-        return cls(joint_names=names, frame_id=values['frame_id'],
-                   output_effort=bool(values['output_effort']), solver=values['solver'],
-                   cost=values['cost'], **doubles)
 
 
 @dataclass(eq=False)      # compared by identity
@@ -287,7 +182,9 @@ def _finite_pose(pose, what):
 class _Planner:
     """What PlannerNode and ManagedPlannerNode share: parameters, inputs and ~/plan."""
 
-    executor_threads = len(CALLBACK_GROUPS) + 1   # + the default group (parameters)
+    # One thread per group, + the default group (parameters), + ~/identify's two groups
+    # (its reentrant service waits on its own joint_states subscription).
+    executor_threads = len(CALLBACK_GROUPS) + 3
 
     def _declare(self):
         """Declare the node and patient parameters; lock the safety limits if asked."""
@@ -307,6 +204,7 @@ class _Planner:
         self._groups = _callback_groups()
         self._active = False
         self._interfaces = []
+        self._identifier = None
         self._cache = MessageCache()
         self._settings = self._patient = self._memory = None
         self._pending = []          # PendingTrial, oldest first
@@ -342,6 +240,8 @@ class _Planner:
             self.create_service(Trigger, '~/reset_adaptation', self._on_reset_adaptation,
                                 callback_group=groups['services']),
         ]
+        if self._identifier is None:    # ~/identify and identify.*: once, kept for life
+            self._identifier = HoldIdentifier(self, self._publish_checked)
 
     def _release(self):
         """Destroy what _open created and forget the loaded profile's state."""
@@ -476,6 +376,8 @@ class _Planner:
 
     def _resolve(self, request, patient, settings, joint_state):
         """Start and goal postures, duration and notes of a request, or RequestError."""
+        if self._identifier is not None and self._identifier.busy:
+            raise RequestError('~/identify is driving the arm through its holds: plan after it')
         notes = {}
         start, goal = request.start, request.goal
         frame = settings.frame_id
@@ -589,6 +491,14 @@ class _Planner:
                                  patient, began)
         return response
 
+    def _publish_checked(self, trajectory, plan, effort, settings):
+        """Publish a trajectory of ours (~/identify's) once _check_publishable passes."""
+        self._check_publishable(trajectory, plan.patient, settings)
+        with self._publishing:
+            if not self._active:
+                raise RequestError(INACTIVE)
+            self._trajectory_pub.publish(trajectory)
+
     @staticmethod
     def _check_publishable(trajectory, patient, settings):
         """
@@ -677,61 +587,6 @@ class PlannerNode(_Planner, Node):
         self._announce()
 
 
-class ManagedPlannerNode(_Planner, LifecycleNode):
-    """PlannerNode as a lifecycle node: configure, activate, deactivate, cleanup, shutdown."""
-
-    def __init__(self, **kwargs):
-        """Create the node, unconfigured; kwargs go to rclpy.lifecycle.LifecycleNode."""
-        super().__init__(NODE_NAME, **kwargs)
-        self._declare()
-        self.configure_error = ''
-
-    def on_configure(self, state):
-        """Validate and load the profile and create the interfaces; FAILURE with the reason."""
-        try:
-            self._load()
-        except (ValueError, TypeError) as err:
-            self.configure_error = f'configure failed, the node stays unconfigured: {err}'
-            self.get_logger().error(self.configure_error)
-            with self._lock:
-                self._patient = self._settings = None
-            return TransitionCallbackReturn.FAILURE
-        self.configure_error = ''
-        self._open(self.create_lifecycle_publisher)
-        self._announce()
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_activate(self, state):
-        """Open ~/plan and activate the trajectory and path publishers."""
-        result = super().on_activate(state)
-        with self._lock:
-            self._active = result == TransitionCallbackReturn.SUCCESS
-        return result
-
-    def on_deactivate(self, state):
-        """Make ~/plan answer ERROR "planner inactive"; publish no trajectory or path."""
-        with self._publishing, self._lock:
-            self._active = False
-        return super().on_deactivate(state)
-
-    def on_cleanup(self, state):
-        """Release the interfaces and the loaded profile."""
-        self._release()
-        with self._lock:
-            self._patient = self._settings = self._memory = None
-        return TransitionCallbackReturn.SUCCESS
-
-    def on_shutdown(self, state):
-        """Release everything, from whichever state."""
-        return self.on_cleanup(state)
-
-    def destroy_publisher(self, publisher):
-        """Destroy a publisher, lifecycle ones included (they are managed entities)."""
-        if publisher in self._managed_entities:
-            return self.destroy_lifecycle_publisher(publisher)
-        return super().destroy_publisher(publisher)
-
-
 def is_managed(context=None):
     """
     Tell whether the ``managed`` parameter of this node is true in its ROS arguments.
@@ -749,8 +604,10 @@ def is_managed(context=None):
 
 def make_node(**kwargs):
     """Create the planner node the ``managed`` parameter asks for."""
-    cls = ManagedPlannerNode if is_managed(kwargs.get('context')) else PlannerNode
-    return cls(**kwargs)
+    if is_managed(kwargs.get('context')):
+        from rehab_traj_planner.ros.managed_planner_node import ManagedPlannerNode
+        return ManagedPlannerNode(**kwargs)
+    return PlannerNode(**kwargs)
 
 
 def main(args=None):

@@ -11,7 +11,7 @@ import pytest
 from rehab_traj_planner.model.patient import NORMAL
 from rehab_traj_planner.ros.harness import (as_overrides, finish_process, PlannerClient,
                                             RosSession, session_domain_id, wait_until)
-from rehab_traj_planner.ros.planner_node import ManagedPlannerNode
+from rehab_traj_planner.ros.managed_planner_node import ManagedPlannerNode
 from test_planner_node import hand
 
 pytestmark = pytest.mark.ros
@@ -96,7 +96,8 @@ def test_configure_activate_deactivate_cleanup_shutdown(session):
     assert manager.transition(Transition.TRANSITION_CLEANUP)
     assert manager.state() == State.PRIMARY_STATE_UNCONFIGURED
     assert wait_until(lambda: plan_service not in services(client, namespace), 10.0)
-    assert planner.patient is None
+    assert f'{namespace}/rehab_traj_planner/reset_adaptation' not in services(client,
+                                                                              namespace)
     assert manager.transition(Transition.TRANSITION_CONFIGURE)
     assert manager.transition(Transition.TRANSITION_ACTIVATE)
     assert wait_until(lambda: plan_service in services(client, namespace), 10.0)
