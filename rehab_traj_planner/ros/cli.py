@@ -88,7 +88,11 @@ class DemoRun:
         from rehab_traj_planner.ros.harness import PlannerClient, wait_until
         context = session.context
         self.namespace = namespace
-        self.planner = session.spin(PlannerNode(context=context, namespace=namespace))
+        # No planning_time_limit: the planner shares this Python process (and its GIL)
+        # with the simulated robot, so its wall-clock solve time is not its own.
+        self.planner = session.spin(PlannerNode(
+            context=context, namespace=namespace,
+            parameter_overrides=[Parameter('planning_time_limit', value=0.0)]))
         self.robot = session.spin(MockRobotNode(
             context=context, namespace=namespace,
             parameter_overrides=[Parameter('real_time_factor', value=0.0)]))

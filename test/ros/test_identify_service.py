@@ -33,6 +33,8 @@ HIDDEN = patient_from_parameters({**FLEXOR_TIGHTNESS.parameters, 'patient_name':
 def start_loop(session, planner_values, robot=True):
     namespace = f'/ident_{os.getpid()}_{next(_names)}'
     context = session.context
+    # No planning_time_limit: the simulated robot shares the process (and its GIL).
+    planner_values = {'planning_time_limit': 0.0, **planner_values}
     planner = session.spin(PlannerNode(context=context, namespace=namespace,
                                        parameter_overrides=as_overrides(planner_values)),
                            MultiThreadedExecutor(num_threads=4, context=context))

@@ -37,9 +37,11 @@ class Loop:
         self.namespace = f'/loop_{os.getpid()}_{next(_names)}'
         context = session.context
         self.patient = patient
+        # No planning_time_limit: the simulated robot shares the process (and its GIL).
         self.planner = session.spin(PlannerNode(
             context=context, namespace=self.namespace,
-            parameter_overrides=as_overrides(patient.parameters)))
+            parameter_overrides=as_overrides({**patient.parameters,
+                                              'planning_time_limit': 0.0})))
         robot_values = {**patient.parameters, 'real_time_factor': 0.0, **(robot or {})}
         self.robot = session.spin(MockRobotNode(
             context=context, namespace=self.namespace,
