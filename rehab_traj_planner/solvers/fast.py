@@ -1,488 +1,523 @@
 """
-Millisecond minimum-cost solver: Gauss-Newton over a polynomial joint path.
+Millisecond minimum-torque solver: Newton over quintic B-spline joint paths.
 
 The arm is fully actuated, so tau follows from q, qd, qdd by inverse dynamics
-(eq. 3). The joint path is
-
-    q(T) = q0 + (qf - q0) (3T^2 - 2T^3) + T^2 (1 - T)^2 sum_k c_k Cheb_k(2T - 1),
-
-with T = t / tf, which is at rest at both ends for any c, with free end
-accelerations. J (eq. 22) is integrated by Gauss-Legendre quadrature split at
-the times where a muscle crosses l = l0, so the kink of eq. (12) is integrated
-exactly. The range of motion is enforced as linear constraints on c.
+(eq. 3), and J (eq. 22) is a function of the spline's control points
+(solvers.spline). J is integrated by Gauss-Legendre quadrature on each
+segment, split at the times where a muscle crosses l = l0, so the kink of
+eq. (12) is integrated exactly; the exact Hessian carries the moving split
+points' term. The limits are rows on the control points (solvers.limits:
+range of motion, excursion and speed by the convex hull, the hand corridor at
+check times), handled by Newton and a primal-dual interior point whose Newton
+systems stay banded (solvers.interior).
 """
 
-import functools
 import math
 import time
 
 import numpy as np
-from numpy.polynomial import chebyshev as cheb
-from numpy.polynomial import legendre
-from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, inverse_dynamics_partials
+from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, \
+    inverse_dynamics_partials
 from rehab_traj_planner.model.kinematics import UnreachableError
 from rehab_traj_planner.model.muscles import passive_force
-from rehab_traj_planner.solvers.problem import (JointSolution, minimum_jerk_motion, past,
-                                                TIME_LIMIT_MESSAGE)
-from scipy.optimize import minimize
+from rehab_traj_planner.solvers.interior import DeadlineReached, Solver
+from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, LinearLimits
+from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
+    minimum_jerk_profile, TIME_LIMIT_MESSAGE
+from rehab_traj_planner.solvers.spline import BAND, gauss, greville, interpolate, LOCAL, \
+    QuinticPath, refinement, split, uniform, WIDTH
+
+SEGMENT_TIME = 0.05       # s between knots
+MIN_SEGMENTS = 16
+MAX_SEGMENTS = 400
+NODES = 6                 # Gauss nodes per segment (or per piece between crossings)
+CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
+MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
+COARSENING = 4            # ... ranked on a knot vector this many times coarser
+COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
+LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
+CROSSING_REFINE_DURATION = 1.0  # s; ... and once around l0 crossings from this duration on,
+CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
+REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
+PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
+WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
+JOINTS = ('shoulder', 'elbow')
 
 
-DEFAULT_TERMS = 10        # polynomial terms per joint, no muscles, reaches up to 1 s
-TERMS_PER_DOUBLING = 6    # slower reaches have sharper end layers: more terms per doubling
-KINKED_TERMS = 16         # with muscles: the kink of eq. (12) makes d4q/dt4 jump
-QUADRATURE_NODES = 32     # least Gauss nodes over the whole movement (none at a kink)
-CROSSING_GRID = 129       # samples that bracket the l = l0 crossings
+class InfeasibleError(ValueError):
+    """No path satisfies the problem's limits; the message names the binding limit."""
 
 
-@functools.lru_cache(maxsize=8)
-def _basis(terms):
-    """
-    Chebyshev coefficients (in x = 2T - 1) of the base path and of each basis term.
-
-    Returns a list over derivative order m = 0..3 of (base (d+1,), terms (d+1, K)),
-    each differentiated m times with respect to T.
-    """
-    degree = terms + 3
-    window = cheb.chebmul([0.5, 0.0, -0.5], [0.5, 0.0, -0.5]) / 16.0   # T^2 (1-T)^2
-    columns = np.zeros((degree + 1, terms))
-    for k in range(terms):
-        unit = np.zeros(k + 1)
-        unit[k] = 1.0
-        c = cheb.chebmul(window, unit)
-        columns[:len(c), k] = c
-    # 3T^2 - 2T^3 with T = (1 + x) / 2 is (2 + 3x - x^3) / 4.
-    base = np.zeros(degree + 1)
-    base[:4] = cheb.poly2cheb([0.5, 0.75, 0.0, -0.25])
-    out = []
-    for m in range(4):
-        b = cheb.chebder(base, m, scl=2.0) if m else base
-        c = cheb.chebder(columns, m, scl=2.0, axis=0) if m else columns
-        bb = np.zeros(degree + 1)
-        bb[:len(b)] = b
-        cc = np.zeros((degree + 1, terms))
-        cc[:c.shape[0]] = c
-        out.append((bb, cc))
-    return out
+def default_segments(problem):
+    """Return the knot count: one segment per SEGMENT_TIME, at least MIN_SEGMENTS."""
+    return int(min(MAX_SEGMENTS, max(MIN_SEGMENTS, math.ceil(problem.duration / SEGMENT_TIME))))
 
 
-def _chebvander(x, degree):
-    """Return the Chebyshev-Vandermonde matrix, T_k(x) = cos(k arccos x), k = 0..degree."""
-    theta = np.arccos(np.clip(x, -1.0, 1.0))
-    k = np.arange(degree + 1)
-    return np.cos(np.multiply.outer(theta, k))
+class _Band:
+    """Scatter local (b, 12, 12) blocks and (b, 12) vectors into banded global form."""
+
+    def __init__(self, size):
+        self.size = size
+        a, b = np.triu_indices(LOCAL)
+        self._a, self._b = a, b
+        self._row = (BAND + a - b) * size + b     # flat offset of (a, b) at segment 0
+
+    def vector(self, seg, local):
+        idx = 2 * seg[:, None] + np.arange(LOCAL)
+        return np.bincount(idx.ravel(), local.ravel(), minlength=self.size)
+
+    def matrix(self, seg, blocks):
+        idx = self._row + 2 * seg[:, None]
+        return np.bincount(idx.ravel(), blocks[:, self._a, self._b].ravel(),
+                           minlength=(BAND + 1) * self.size).reshape(BAND + 1, self.size)
 
 
-@functools.lru_cache(maxsize=256)
-def _gauss(n):
-    x, w = legendre.leggauss(n)
-    return 0.5 * (x + 1.0), 0.5 * w
+def _lift(basis):
+    """Return L with z = (q1, q2, qd1, qd2, qdd1, qdd2) = L P_local: (n, 6, 12)."""
+    b = np.stack(basis, axis=1)                                   # (n, 3 orders, 6 points)
+    out = np.zeros((b.shape[0], 3, 2, WIDTH, 2))
+    out[:, :, 0, :, 0] = b
+    out[:, :, 1, :, 1] = b
+    return out.reshape(-1, 6, LOCAL)
 
 
-class _Path:
-    """The joint path family of one problem, evaluated at arbitrary normalised times."""
+class _Blocks:
+    """Quadrature nodes in blocks of NODES, one block per segment or per piece of one."""
 
-    def __init__(self, problem, terms):
-        self.problem = problem
-        self.terms = terms
-        self.tf = problem.duration
-        self.q0 = problem.start
-        self.dq = problem.goal - problem.start
-        self.coef = _basis(terms)
-        self.degree = terms + 3
-        self.quadrature_nodes = max(QUADRATURE_NODES, 2 * terms)
-        self._fixed = {}
+    def __init__(self, path, seg, x, w, basis=None):
+        self.seg = seg                                            # (b,)
+        self.node_seg = np.repeat(seg, NODES)
+        self.w = w                                                # (b * NODES,)
+        self.basis = path.basis(self.node_seg, x, 3) if basis is None else basis
+        self.lift = _lift(self.basis)
 
-    def vander(self, tt):
-        """Chebyshev-Vandermonde matrix at normalised times."""
-        return _chebvander(2.0 * np.asarray(tt) - 1.0, self.degree)
 
-    def design(self, tt, orders=3, key=None):
-        """Return base terms (m, n, 2) and basis values (m, n, K) per derivative order m."""
-        if key is not None and key in self._fixed:
-            return self._fixed[key]
-        v = self.vander(tt)
-        base, phi = [], []
-        for m in range(orders):
-            scale = self.tf ** -m
-            b, c = self.coef[m]
-            base.append((self.q0 if m == 0 else 0.0) + np.outer(v @ b, self.dq) * scale)
-            phi.append((v @ c) * scale)
-        out = (np.array(base), np.array(phi))
-        if key is not None:
-            self._fixed[key] = out
-        return out
+class _Nodes:
+    """Quadrature of one path: Gauss nodes per segment, split at l = l0 crossings."""
 
-    def lifted(self, phi, key=None):
-        """_lift of the first three derivative orders, cached for fixed nodes."""
-        if key is None:
-            return _lift(phi[:3])
-        name = ('lift', key)
-        if name not in self._fixed:
-            self._fixed[name] = _lift(phi[:3])
-        return self._fixed[name]
+    def __init__(self, path):
+        self.path = path
+        n = path.segments
+        self.xg, self.wg = gauss(NODES)
+        seg = np.arange(n)
+        self.whole = _Blocks(path, seg, None, (path.h[:, None] * self.wg).ravel(),
+                             path.basis_everywhere(tuple(self.xg)))
+        muscles = path.problem.muscles
+        self.active = path.problem.muscles_active
+        if self.active:
+            self.rows = muscles.crossing_coefficients()          # (k, 3)
+            xs = tuple(np.linspace(0.0, 1.0, CROSSING_SAMPLES))
+            self.sample_seg = np.repeat(seg, CROSSING_SAMPLES)
+            self.sample_basis = path.basis_everywhere(xs, 1)[0]
 
-    def joint_coefficients(self, c):
-        """Chebyshev coefficients of q1(x), q2(x): (d+1, 2)."""
-        b, cc = self.coef[0]
-        out = np.outer(b, self.dq) + cc @ c
-        out[0] += self.q0
-        return out
-
-    def crossings(self, c):
-        """
-        Normalised times in (0, 1) where an enabled muscle crosses l = l0 (eq. 12).
-
-        Returns the sorted times and the index of the crossing muscle.
-        """
-        problem = self.problem
-        if not problem.muscles_active:
-            return np.empty(0), np.empty(0, dtype=int)
-        rows = problem.muscles.crossing_coefficients()          # (k, 3)
-        gc = self.joint_coefficients(c) @ rows[:, :2].T          # (d+1, k)
-        gc[0] += rows[:, 2]
-        key = ('crossing', CROSSING_GRID)
-        if key not in self._fixed:
-            grid = np.linspace(0.0, 1.0, CROSSING_GRID)
-            self._fixed[key] = (grid, self.vander(grid))
-        grid, vander = self._fixed[key]
-        g = vander @ gc                                          # (n, k)
-        idx, muscle = np.nonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0.0)
-        if idx.size == 0:
-            return np.empty(0), np.empty(0, dtype=int)
-        ga, gb = g[idx, muscle], g[idx + 1, muscle]
-        lo, hi = grid[idx], grid[idx + 1]
+    def crossings(self, p):
+        """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
+        empty = (np.empty(0, dtype=int), np.empty(0), np.empty(0, dtype=int))
+        if not self.active:
+            return empty
+        path = self.path
+        q = path.values(p, self.sample_seg, [self.sample_basis])[0]
+        g = (q @ self.rows[:, :2].T + self.rows[:, 2]).reshape(path.segments, CROSSING_SAMPLES,
+                                                               -1)
+        seg, i, muscle = np.nonzero(np.sign(g[:, :-1]) * np.sign(g[:, 1:]) < 0.0)
+        if seg.size == 0:
+            return empty
+        # l(x) - l0 on a segment is a quintic in x; Newton inside its bracket.
+        loc = path.local_points(p, seg)                           # (s, 6, 2)
+        lever = self.rows[muscle, :2]
+        coef = np.einsum('sap,sa->sp', path.coef[seg], np.einsum('saj,sj->sa', loc, lever))
+        coef[:, 0] += self.rows[muscle, 2]
+        lo = i / (CROSSING_SAMPLES - 1.0)
+        hi = (i + 1) / (CROSSING_SAMPLES - 1.0)
+        ga, gb = g[seg, i, muscle], g[seg, i + 1, muscle]
         root = lo - ga * (hi - lo) / (gb - ga)
-        coef = gc[:, muscle].T                                   # (s, d+1)
-        k = np.arange(self.degree + 1)
-        for _ in range(3):   # Newton on the polynomial l(T) - l0, kept inside its bracket
-            # Inside (0, pi): the derivative formula below divides by sin(theta).
-            theta = np.arccos(np.clip(2.0 * root - 1.0, -1.0 + 1e-12, 1.0 - 1e-12))
-            kt = np.multiply.outer(theta, k)
-            value = np.einsum('sd,sd->s', coef, np.cos(kt))
-            # dT_k/dT = 2 k sin(k theta) / sin(theta)
-            slope = 2.0 * np.einsum('sd,sd->s', coef, k * np.sin(kt)) / np.sin(theta)
-            root = np.clip(root - value / slope, lo, hi)
-        order = np.argsort(root)
-        return root[order], muscle[order]
+        powers = np.arange(WIDTH)
+        for _ in range(4):
+            value = np.sum(coef * root[:, None] ** powers, axis=1)
+            slope = np.sum(coef[:, 1:] * powers[1:] * root[:, None] ** powers[:-1], axis=1)
+            root = np.clip(root - value / np.where(slope == 0.0, 1.0, slope), lo, hi)
+        order = np.lexsort((root, seg))
+        return seg[order], root[order], muscle[order]
 
-    def nodes(self, c):
-        """Gauss-Legendre nodes and weights on [0, 1], split at the crossings."""
-        cuts, muscle = self.crossings(c)
-        if cuts.size == 0:
-            x, w = _gauss(self.quadrature_nodes)
-            return x, w, 'whole', (cuts, muscle)
-        edges = np.concatenate(([0.0], cuts, [1.0]))
-        xs, ws = [], []
-        for a, b in zip(edges[:-1], edges[1:]):
-            if b - a < 1e-12:
-                continue
-            x, w = _gauss(max(self.terms // 2 + 6,
-                              int(math.ceil(self.quadrature_nodes * (b - a)))))
-            xs.append(a + (b - a) * x)
-            ws.append((b - a) * w)
-        return np.concatenate(xs), np.concatenate(ws), None, (cuts, muscle)
+    def blocks(self, p):
+        """
+        Return the quadrature blocks for control points p, and the crossings.
+
+        Segments with a crossing keep their block at zero weight and gain one
+        block per piece between crossings.
+        """
+        cross = self.crossings(p)
+        if cross[0].size == 0:
+            return [self.whole], cross
+        path = self.path
+        split = np.unique(cross[0])
+        whole = _Blocks.__new__(_Blocks)
+        whole.__dict__.update(self.whole.__dict__)
+        w = self.whole.w.reshape(-1, NODES).copy()
+        w[split] = 0.0
+        whole.w = w.ravel()
+        # Pieces [previous crossing or 0, crossing] and [last crossing, 1] per segment.
+        seg, x = cross[0], cross[1]                     # sorted by segment, then time
+        first = np.concatenate(([True], seg[1:] != seg[:-1]))
+        last = np.concatenate((seg[1:] != seg[:-1], [True]))
+        lo = np.concatenate((np.where(first, 0.0, np.roll(x, 1)), x[last]))
+        hi = np.concatenate((x, np.ones(int(last.sum()))))
+        seg = np.concatenate((seg, seg[last]))
+        keep = hi - lo >= 1e-12
+        seg, lo, width = seg[keep], lo[keep], (hi - lo)[keep]
+        pieces = _Blocks(path, seg, (lo[:, None] + width[:, None] * self.xg).ravel(),
+                         ((width * path.h[seg])[:, None] * self.wg).ravel())
+        return [whole, pieces], cross
 
 
-def _lift(phi):
-    """Return A with z = (q, qd, qdd, ...) = A c at each node: (n, 2m, 2K), c flat (K, 2)."""
-    orders, n, terms = phi.shape
-    a = np.zeros((n, orders, 2, terms, 2))
-    for j in range(2):
-        a[:, :, j, :, j] = np.moveaxis(phi, 0, 1)
-    return a.reshape(n, 2 * orders, 2 * terms)
-
-
-def _crossing_hessian(path, c, crossings):
+def _crossing_blocks(path, p, cross, tau_of):
     """
-    Hessian term from the moving split points: dJ/dc jumps across each crossing.
+    Hessian blocks from the moving split points: dJ/dP jumps across each crossing.
 
-    At a crossing of muscle m at T_s, d tau / d c jumps by k D_m^T (D_m phi) with
-    k = dF/dl at l0+ (eq. 12), and dT_s/dc = -(D_m phi) / (dl/dT).
+    At a crossing of muscle m, d tau / dP jumps by k D_m^T (D_m B) with k = dF/dl
+    at l0+ (eq. 12), and the crossing time moves by dt_s/dP = -(D_m B) / (dl/dt).
     """
-    cuts, muscle = crossings
-    n = 2 * path.terms
-    out = np.zeros((n, n))
-    if cuts.size == 0:
-        return out
-    problem = path.problem
-    mus = problem.muscles
-    base, phi = path.design(cuts, 3)
-    q, qd, qdd = (base[m] + phi[m] @ c for m in range(3))
-    tau = problem.torque(q, qd, qdd)
+    seg, x, muscle = cross
+    mus = path.problem.muscles
+    basis = path.basis(seg, x, 3)
+    q, qd, qdd = path.values(p, seg, basis)
+    tau = tau_of(q, qd, qdd)
     lever = mus.jacobian[muscle]                                  # (s, 2)
     _, kink = passive_force(mus.l0[muscle], mus.l0[muscle], mus.f0[muscle], mus.k_sh)
     dl_dt = np.einsum('si,si->s', lever, qd)
-    dphi = (phi[0][:, :, None] * lever[:, None, :]).reshape(cuts.size, n)   # D_m phi
+    dl = (basis[0][:, :, None] * lever[:, None, :]).reshape(seg.size, LOCAL)   # D_m B
     scale = 2.0 * kink * np.einsum('si,si->s', tau, lever) / np.abs(dl_dt)
-    return np.einsum('s,sp,sq->pq', scale, dphi, dphi)
+    return seg, scale[:, None, None] * dl[:, :, None] * dl[:, None, :]
 
 
-def _torque_terms(path, c, order):
-    """
-    Return J = int tau^T tau dt (eq. 22) by quadrature, and its derivatives.
+def _project(lift, hz):
+    """Return sum over each block's nodes of L^T Hz L: (b, 12, 12) from (n, 6, 6)."""
+    t = (hz @ lift).reshape(-1, NODES * 6, LOCAL)
+    return np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2) @ t
 
-    Order 1 adds the gradient and the Gauss-Newton matrix, order 2 also the exact
-    Hessian (all for c flattened).
-    """
-    tt, wt, key, crossings = path.nodes(c)
-    base, phi = path.design(tt, 3, key)
-    q, qd, qdd = (base[m] + phi[m] @ c for m in range(3))
+
+class TorqueCost:
+    """J = int tau^T tau dt (eq. 22) over a QuinticPath, with exact derivatives."""
+
+    def __init__(self, path):
+        self.path = path
+        self.quadrature = _Nodes(path)
+        self.band = _Band(2 * path.count)
+        problem = path.problem
+        self.arm, self.muscles = problem.arm, problem.muscles
+        lo = 2 * path.fixed
+        self.free = slice(lo, 2 * path.count - lo)
+
+    def __call__(self, x, order=2):
+        """
+        Return J and, for order 2, the gradient, the exact Hessian and Gauss-Newton (bands).
+
+        Gauss-Newton is a callable, evaluated only if the Hessian is not positive definite.
+        """
+        path = self.path
+        p = path.full(x)
+        blocks, cross = self.quadrature.blocks(p)
+        parts = [self._block(blk, p, order) for blk in blocks]
+        cost = sum(part[0] for part in parts)
+        if order == 0:
+            return cost, None, None, None
+        seg = np.concatenate([blk.seg for blk in blocks])
+        grad = self.band.vector(seg, np.concatenate([part[1] for part in parts]))[self.free]
+        hseg, hblocks = [seg], [part[2] for part in parts]
+        if cross[0].size:
+            kseg, kblocks = _crossing_blocks(path, p, cross, self._torque)
+            hseg.append(kseg)
+            hblocks.append(kblocks)
+        hess = self.band.matrix(np.concatenate(hseg), np.concatenate(hblocks))[:, self.free]
+
+        def gauss_newton():
+            gn = np.concatenate([_project(blk.lift, part[3]) for blk, part in zip(blocks, parts)])
+            return self.band.matrix(seg, gn)[:, self.free]
+        return cost, grad, hess, gauss_newton
+
+    def _block(self, blk, p, order):
+        """Return J, local gradients, Hessian blocks and z-space Gauss-Newton of one block set."""
+        q, qd, qdd = self.path.values(p, blk.node_seg, blk.basis)
+        tau, dq, dqd, mass = inverse_dynamics_partials(self.arm, q, qd, qdd, self.muscles)
+        wtau = blk.w[:, None] * tau
+        cost = float(np.vdot(wtau, tau))
+        if order == 0:
+            return (cost,)
+        lift = blk.lift
+        dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
+        gz = 2.0 * np.einsum('nij,ni->nj', dz, wtau)                  # dJ/dz per node
+        local = (np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2)
+                 @ gz.reshape(-1, NODES * 6, 1))[:, :, 0]
+        gnz = 2.0 * blk.w[:, None, None] * (np.swapaxes(dz, 1, 2) @ dz)
+        # Second-order term sum_i w tau_i d2 tau_i/dz2 of eq. (3).
+        hz = gnz + 2.0 * inverse_dynamics_curvature(self.arm, q, qd, qdd, wtau, self.muscles)
+        return cost, local, _project(lift, hz), gnz
+
+    def _torque(self, q, qd, qdd):
+        return self.path.problem.torque(q, qd, qdd)
+
+
+def _joint_guess(path):
+    """Joint-space minimum-jerk control points (eq. 21's profile at the Greville abscissae)."""
     problem = path.problem
-    tau, dq, dqd, mass = inverse_dynamics_partials(problem.arm, q, qd, qdd, problem.muscles)
-    w = wt * path.tf
-    wtau = w[:, None] * tau
-    cost = float(np.vdot(wtau, tau))
-    if order == 0:
-        return cost, None, None, None
-    lift = path.lifted(phi, key)                                  # (n, 6, 2K)
-    jac = np.concatenate((dq, dqd, mass), axis=2) @ lift          # d tau / d c, (n, 2, 2K)
-    grad = 2.0 * np.einsum('nip,ni->p', jac, wtau)
-    flat = jac.reshape(-1, jac.shape[-1])
-    gauss_newton = 2.0 * flat.T @ (w[:, None, None] * jac).reshape(flat.shape)
-    if order == 1:
-        return cost, grad, gauss_newton, None
-    # Second-order term sum_n A_n^T S_n A_n with z = (q, qd, qdd) = A_n c, plus the kinks.
-    curv = inverse_dynamics_curvature(problem.arm, q, qd, qdd, wtau, problem.muscles)
-    lift_flat = lift.reshape(-1, lift.shape[-1])
-    second = 2.0 * lift_flat.T @ (curv @ lift).reshape(lift_flat.shape)
-    kinks = _crossing_hessian(path, c, crossings)
-    return cost, grad, gauss_newton, gauss_newton + second + kinks
+    s = minimum_jerk_profile(greville(path.breaks, path.tf), problem.duration)[0]
+    return path.free_of(problem.start + np.outer(s, problem.goal - problem.start))
 
 
-def _torque_change_terms(path, c, order, fd_step=1e-6):
-    """
-    Return J = int dtau/dt^T dtau/dt dt (Uno, Kawato & Suzuki 1989), and derivatives.
-
-    The Jacobian is by central differences; the Gauss-Newton matrix stands in for
-    the Hessian. dtau/dt jumps where a muscle crosses l0 (the stiffness of eq. 12
-    does), so the gradient carries the moving crossings' boundary terms.
-    """
-    tt, wt, key, crossings = path.nodes(c)
-    base, phi = path.design(tt, 4, None if key is None else key + '4')
-    w = wt * path.tf
-
-    def rate_of_torque(cs):   # cs (b, K, 2)
-        q, qd, qdd, qddd = (base[m] + np.einsum('nk,bkj->bnj', phi[m], cs) for m in range(4))
-        _, dq, dqd, mass = inverse_dynamics_partials(path.problem.arm, q, qd, qdd,
-                                                     path.problem.muscles)
-        return (np.einsum('...ij,...j->...i', dq, qd) + np.einsum('...ij,...j->...i', dqd, qdd)
-                + np.einsum('...ij,...j->...i', mass, qddd))
-
-    if order == 0:
-        r = rate_of_torque(c[None])[0]
-        return float(np.einsum('n,ni,ni->', w, r, r)), None, None, None
-    n = c.size
-    steps = np.eye(n).reshape(n, *c.shape) * fd_step
-    values = rate_of_torque(np.concatenate((c[None], c + steps, c - steps)))
-    r = values[0]
-    jac = np.moveaxis((values[1:n + 1] - values[n + 1:]) / (2.0 * fd_step), 0, -1)
-    wj = w[:, None, None] * jac
-    grad = 2.0 * np.einsum('nip,ni->p', wj, r) + _crossing_jump_gradient(path, c, crossings)
-    gauss_newton = 2.0 * np.einsum('nip,niq->pq', wj, jac)
-    return float(np.einsum('n,ni,ni->', w, r, r)), grad, gauss_newton, None
+def _cruise_guess(path):
+    """Equal velocity control points between the fixed ones: the slowest peak speed."""
+    problem = path.problem
+    steps = _cruise_steps(path)
+    cum = np.concatenate(([0.0], np.cumsum(steps)))
+    return path.free_of(problem.start + np.outer(cum / cum[-1], problem.goal - problem.start))
 
 
-def _crossing_jump_gradient(path, c, crossings):
-    """
-    Return sum_s (f(t_s-) - f(t_s+)) dt_s/dc for f = |dtau/dt|^2 and the crossings t_s.
-
-    Across l = l0 of muscle m, dtau/dt jumps by k D_m^T (D_m qd), k = dF/dl at
-    l0+ (eq. 12); dt_s/dc = -(D_m phi) / (dl/dt).
-    """
-    cuts, muscle = crossings
-    out = np.zeros(2 * path.terms)
-    if cuts.size == 0:
-        return out
-    problem, mus = path.problem, path.problem.muscles
-    base, phi = path.design(cuts, 4)
-    q, qd, qdd, qddd = (base[m] + phi[m] @ c for m in range(4))
-    _, dq, dqd, mass = inverse_dynamics_partials(problem.arm, q, qd, qdd, mus)
-    rate = (np.einsum('sij,sj->si', dq, qd) + np.einsum('sij,sj->si', dqd, qdd)
-            + np.einsum('sij,sj->si', mass, qddd))
-    lever = mus.jacobian[muscle]                                  # (s, 2)
-    _, kink = passive_force(mus.l0[muscle], mus.l0[muscle], mus.f0[muscle], mus.k_sh)
-    dl_dt = np.einsum('si,si->s', lever, qd)
-    jump = (kink * dl_dt)[:, None] * lever                        # stretched minus slack
-    on = mus.lengths(q)[np.arange(cuts.size), muscle]
-    slack = rate - np.where(on >= mus.l0[muscle], 1.0, 0.0)[:, None] * jump
-    stretched = slack + jump
-    f_slack, f_stretched = np.sum(slack ** 2, axis=1), np.sum(stretched ** 2, axis=1)
-    # Before the crossing the muscle is slack if it is lengthening.
-    before_minus_after = np.sign(dl_dt) * (f_slack - f_stretched)
-    dphi = (phi[0][:, :, None] * lever[:, None, :]).reshape(cuts.size, -1)
-    return -np.einsum('s,sp->p', before_minus_after / dl_dt, dphi)
+def _cruise_steps(path):
+    """Return P_{i+1} - P_i per unit velocity control point, 0 where V_i is fixed at rest."""
+    d = np.diag(path.velocity_rows(), 1)
+    free = np.zeros(d.size, dtype=bool)
+    free[path.fixed - 1:path.count - path.fixed] = True
+    return np.where(free, 1.0 / d, 0.0)
 
 
-_COST_TERMS = {'torque': _torque_terms, 'torque_change': _torque_change_terms}
-
-
-@functools.lru_cache(maxsize=8)
-def _fit_operator(terms, nodes):
-    """Least-squares operator from joint samples at the Gauss nodes to the coefficients c."""
-    tt, _ = _gauss(nodes)
-    return np.linalg.pinv(_chebvander(2.0 * tt - 1.0, terms + 3) @ _basis(terms)[0][1])
-
-
-def _initial_coefficients(path):
-    """Least-squares fit of the minimum-jerk hand path (eq. 21) in joint space, else 0."""
-    tt, _ = _gauss(path.quadrature_nodes)
+def _hand_guess(path):
+    """Control points on the minimum-jerk hand path (eq. 21); None off the workspace."""
     try:
-        q = minimum_jerk_motion(path.problem, tt * path.tf, with_torque=False)[0]
+        q = minimum_jerk_motion(path.problem, greville(path.breaks, path.tf),
+                                with_torque=False)[0]
     except UnreachableError:
-        return np.zeros((path.terms, 2))
-    base, _ = path.design(tt, 1)
-    return _fit_operator(path.terms, path.quadrature_nodes) @ (q - base[0])
+        return None
+    return path.free_of(q)
 
 
-def _newton(path, terms, c, max_iterations, tol, deadline=None):
-    """
-    Minimise by Newton's method with Armijo backtracking.
-
-    Gauss-Newton replaces the Hessian where it is not positive definite. Returns
-    c, J, iterations, ok, history, message.
-    """
-    history = []
-    current = terms(path, c, 2)
-    for it in range(max_iterations + 1):
-        cost, grad, gauss_newton, hess = current
-        history.append({'iteration': it, 'cost': cost})
-        if it > 0 and past(deadline):
-            return c, cost, it, False, history, TIME_LIMIT_MESSAGE
-        step = None
-        for matrix in (hess, gauss_newton):
-            if matrix is None:
-                continue
-            try:
-                np.linalg.cholesky(matrix)   # positive definite: a descent direction
-            except np.linalg.LinAlgError:
-                continue
-            step = -np.linalg.solve(matrix, grad)
-            break
-        if step is None or not np.isfinite(cost):
-            return c, cost, it, False, history, 'no descent direction (singular matrix)'
-        slope = float(grad @ step)
-        if -slope <= tol * max(cost, 1e-300):
-            return c, cost, it, True, history, 'converged'
-        if it == max_iterations:
-            break
-        alpha = 1.0
-        trial = c + step.reshape(c.shape)
-        candidate = terms(path, trial, 2)
-        while not (np.isfinite(candidate[0]) and candidate[0] <= cost + 1e-4 * alpha * slope):
-            alpha *= 0.5
-            if alpha < 1e-8:
-                if -slope <= 1e3 * tol * cost:   # at the quadrature's noise floor
-                    return c, cost, it, True, history, 'converged'
-                return c, cost, it, False, history, 'line search failed'
-            trial = c + alpha * step.reshape(c.shape)
-            candidate = (terms(path, trial, 0)[0],)
-        c = trial
-        current = candidate if len(candidate) > 1 else terms(path, c, 2)
-        history[-1]['step'] = alpha
-    return c, cost, max_iterations, False, history, 'iteration limit reached'
-
-
-class _TimeUp(Exception):
-    """The deadline passed inside SLSQP."""
-
-
-def _constrained(path, terms, c, check_tt, deadline=None):
-    """
-    Re-solve with the range of motion as linear constraints on c (SLSQP).
-
-    Each row is divided by the window T^2 (1 - T)^2 that every basis term
-    carries, so that rows near the ends stay well conditioned when the start
-    or goal lies on the boundary; the end points themselves are fixed.
-    """
+def _park_guess(path):
+    """Move to the posture of least static torque inside the box, rest there, move on."""
     problem = path.problem
-    check_tt = check_tt[(check_tt > 0.0) & (check_tt < 1.0)]
-    base, phi = path.design(check_tt, 1)
-    window = (check_tt * (1.0 - check_tt)) ** 2
-    rows, lows = [], []
-    for j in range(2):
-        a = np.zeros((check_tt.size, path.terms, 2))
-        a[:, :, j] = phi[0] / window[:, None]
-        a = a.reshape(check_tt.size, -1)
-        if np.isfinite(problem.rom_lower[j]):
-            rows.append(a)
-            lows.append((problem.rom_lower[j] - base[0][:, j]) / window)
-        if np.isfinite(problem.rom_upper[j]):
-            rows.append(-a)
-            lows.append((base[0][:, j] - problem.rom_upper[j]) / window)
-    a_mat, b_vec = np.vstack(rows), np.concatenate(lows)
-    shape = c.shape
+    lower, upper = box(problem)
+    lower = np.where(np.isfinite(lower), lower, np.minimum(problem.start, problem.goal) - 1.0)
+    upper = np.where(np.isfinite(upper), upper, np.maximum(problem.start, problem.goal) + 1.0)
+    grid = np.stack(np.meshgrid(np.linspace(lower[0], upper[0], 15),
+                                np.linspace(lower[1], upper[1], 15), indexing='ij'), -1)
+    field = problem.muscles.static_field(grid.reshape(-1, 2))
+    park = grid.reshape(-1, 2)[np.argmin(field)]
+    tt = greville(path.breaks)
+    a = minimum_jerk_profile(tt, PARK_SHARE)[0]
+    b = minimum_jerk_profile(tt - (1.0 - PARK_SHARE), PARK_SHARE)[0]
+    return path.free_of(problem.start + np.outer(a, park - problem.start)
+                        + np.outer(b, problem.goal - park))
 
-    def fun(x):
-        if past(deadline):
-            raise _TimeUp
-        cost, grad, _, _ = terms(path, x.reshape(shape), 1)
-        return cost, grad
 
+def _into_limits(limits, x, anchor):
+    """Pull x toward a strictly feasible anchor until it is strictly feasible, else None."""
+    for theta in (1.0, 1.0 - 1e-6, 0.999, 0.99, 0.9, 0.75, 0.5, 0.25, 0.1):
+        trial = anchor + theta * (x - anchor)
+        if limits.strict(trial):
+            return trial
+    return None
+
+
+def _off_the_faces(path, x, share):
+    """
+    Return x with its free control points moved inside the box.
+
+    share > 0 blends them that far toward the box centre (a start the barrier
+    can move from), share 0 only clips them a hair inside.
+    """
+    lower, upper = box(path.problem)
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    width = np.where(finite, upper - lower, 1.0)
+    centre = np.where(finite, 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0)),
+                      0.0)
+    p = path.full(x)
+    inner = slice(path.fixed, path.count - path.fixed)
+    if share > 0.0:
+        p[inner] += np.where(finite, share * (centre - p[inner]), 0.0)
+    p[inner] = np.clip(p[inner], lower + 1e-6 * width, upper - 1e-6 * width)
+    return path.free_of(p)
+
+
+def _too_fast(problem, j, bound):
+    vmax = problem.max_joint_velocity
+    return InfeasibleError(
+        f'the {JOINTS[j]} cannot move {math.degrees(abs(problem.goal[j] - problem.start[j])):.1f}'
+        f' deg in {problem.duration:g} s within its speed limit {math.degrees(vmax[j]):.0f} '
+        f'deg/s: the shortest feasible duration is {bound}')
+
+
+def _speed_segments(problem, segments):
+    """
+    Return enough segments for a path within the speed limit, or raise InfeasibleError.
+
+    A reach needs tf > |qf - q0| / vmax (the time-optimal bound); a spline at
+    rest at both ends covers at most vmax (tf - lost) with lost ~ h/5 per end.
+    """
+    vmax = problem.max_joint_velocity
+    if vmax is None:
+        return segments
+    need = np.abs(problem.goal - problem.start) / vmax
+    j = int(np.argmax(need))
+    if problem.duration <= need[j] * (1.0 + 1e-6):
+        raise _too_fast(problem, j, f'above {need[j]:.3f} s')
+    zero = problem.boundary_acceleration == 'zero'
+    while True:
+        path = QuinticPath(problem, uniform(segments), zero)
+        capacity = np.sum(_cruise_steps(path))                  # s: reach per unit speed
+        if np.all(need < capacity * (1.0 - 1e-6)) or segments >= MAX_SEGMENTS:
+            break
+        segments = min(MAX_SEGMENTS, 2 * segments)
+    if not np.all(need < capacity * (1.0 - 1e-6)):
+        shortest = problem.duration - capacity + need[j]
+        raise _too_fast(problem, j, f'about {shortest:.3f} s')
+    return segments
+
+
+class _Attempt:
+    """One resolution of a problem: path, cost, limits and its strictly feasible anchor."""
+
+    def __init__(self, problem, breaks):
+        self.path = path = QuinticPath(problem, breaks, problem.boundary_acceleration == 'zero')
+        self.cost = TorqueCost(path)
+        sets = [LinearLimits(path)]
+        if problem.hand_corridor > 0.0:
+            sets.append(CorridorLimits(path))
+        self.limits = Limits(sets)
+        candidates = [_hand_guess(path)] if problem.hand_corridor > 0.0 else \
+            [_joint_guess(path), _cruise_guess(path)]
+        self.anchor = None
+        for guess in candidates:
+            if guess is not None:
+                for share in (None, 0.05, 0.01, 0.0):
+                    x = guess if share is None else _off_the_faces(path, guess, share)
+                    if self.limits.strict(x):
+                        self.anchor = x
+                        break
+            if self.anchor is not None:
+                break
+        if self.anchor is None:
+            why = ('the hand corridor: its straight line leaves the workspace or the range of '
+                   'motion' if problem.hand_corridor > 0.0 else
+                   'the range of motion, excursion and speed limits')
+            raise InfeasibleError(f'no path found within {why}')
+
+    def guesses(self, several):
+        """Return the strictly feasible initial guesses: the anchor, then the others."""
+        out = [self.anchor]
+        if several:
+            for guess in (_hand_guess(self.path), _park_guess(self.path)):
+                if guess is not None:
+                    guess = _into_limits(self.limits, guess, self.anchor)
+                    if guess is not None:
+                        out.append(guess)
+        return out
+
+
+def _warm_start(attempt, evaluate):
+    """Return the control points of a motion on this attempt's knots, strictly inside."""
+    path = attempt.path
+    q = evaluate(greville(path.breaks, path.tf))[0]
+    # Interpolation on other knots may cross a bound the motion touches: clip first.
+    x = _off_the_faces(path, path.free_of(interpolate(path.breaks, path.tf, q)), 0.0)
+    start = _into_limits(attempt.limits, x, attempt.anchor)
+    return attempt.anchor if start is None else start
+
+
+def _refine(attempt, x, solver, first):
+    """
+    Cut the segments around l = l0 crossings and limit junctions into LOCAL_SPLIT; re-solve.
+
+    Where a muscle crosses l0 the optimum's third derivative jumps, and where a
+    limit starts or stops binding the path's smoothness drops too; a C4 spline
+    with uniform knots resolves these only at about h^2. The current spline is
+    exactly representable on the new knots (a warm start). Crossings count on
+    the ``first`` pass only.
+    """
+    path = attempt.path
+    p = path.full(x)
+    binding = attempt.limits.binding(x, path.segments)
+    junction = binding != np.roll(binding, 1)
+    junction[0] = False
+    junction |= np.roll(junction, -1)
+    seg = np.flatnonzero(junction)
+    crossing = attempt.cost.quadrature.crossings(p)[0] if first else np.empty(0, dtype=int)
+    # Faster reaches meet 1e-5 without; a path that rides l = l0 gains little from it.
+    if path.tf >= CROSSING_REFINE_DURATION and crossing.size <= CROSSING_REFINE_MAX:
+        seg = np.concatenate((seg, crossing))
+    seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
+    coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES
+    around = set(seg[coarse[seg]].tolist())
+    if not around:
+        return attempt, x, solver.last[0], True, 'converged'
+    refined = _Attempt(path.problem, split(path.breaks, around, LOCAL_SPLIT))
+    start = _warm_start(refined, lambda t: path.evaluate(p, t, 1))
+    solver.cost, solver.limits, solver.mu_start = refined.cost, refined.limits, WARM_MU
+    x, value, ok, message = solver.solve(start)
+    return refined, x, value, ok, message
+
+
+def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadline=None,
+               initial=None):
+    """
+    Solve the minimum-torque reach to convergence in milliseconds.
+
+    Slow reaches with muscles try several initial guesses (the joint-space and
+    hand minimum-jerk paths, and a rest at the posture of least static torque)
+    on a coarser knot vector, and refine the best. ``deadline`` is an absolute
+    time.perf_counter() value checked between iterations; past it the result
+    has converged=False and the message 'time limit reached'. ``initial``
+    (a JointSolution of the same problem) replaces the initial guesses, e.g.
+    to converge a plan at a finer resolution. Raises InfeasibleError when the
+    limits admit no path.
+    """
+    if problem.cost != 'torque':
+        raise ValueError(f"the fast solver optimises 'torque', not {problem.cost!r}")
+    started = time.perf_counter()
+    if segments is None:
+        segments = default_segments(problem)
+    segments = _speed_segments(problem, segments)
+    several = (initial is None and problem.muscles_active
+               and problem.duration >= MULTISTART_DURATION)
+    ratio = min(COARSENING, segments // MIN_SEGMENTS) if several else 1
+    if ratio > 1:
+        segments = ratio * math.ceil(segments / ratio)
+    fine = _Attempt(problem, uniform(segments))
+    solver = Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
     try:
-        result = minimize(fun, c.ravel(), jac=True, method='SLSQP',
-                          constraints=[{'type': 'ineq', 'fun': lambda x: a_mat @ x - b_vec,
-                                        'jac': lambda x: a_mat}],
-                          options={'maxiter': 500, 'ftol': 1e-14})
-    except _TimeUp:
-        return c, math.nan, 0, False, TIME_LIMIT_MESSAGE
-    c_new = result.x.reshape(shape)
-    feasible = bool(np.all(a_mat @ result.x - b_vec >= -1e-9))
-    return c_new, float(result.fun), int(result.nit), bool(result.success) and feasible, \
-        str(result.message)
-
-
-def default_terms(problem):
-    """
-    Return the polynomial terms per joint that keep J within ~1e-5 of the optimum.
-
-    Measured on the paper's reaches at 1-5 times their durations: 10 terms
-    (16 with muscles) up to 1 s, and 6 more for every doubling of the duration.
-    """
-    base = KINKED_TERMS if problem.muscles_active else DEFAULT_TERMS
-    doublings = max(0, math.ceil(math.log2(problem.duration)))
-    return base + TERMS_PER_DOUBLING * doublings
-
-
-def solve_fast(problem, *, terms=None, max_iterations=None, tol=1e-10,
-               check_times=None, deadline=None):
-    """
-    Solve the minimum-torque (or torque-change) reach to convergence in milliseconds.
-
-    ``check_times`` (s) are the times at which the range of motion must hold,
-    besides a dense grid; planning passes the output sample times. Past
-    ``deadline`` (time.perf_counter() s) it stops, converged=False, with
-    message TIME_LIMIT_MESSAGE.
-    """
-    if problem.cost not in _COST_TERMS:
-        raise ValueError(f"the fast solver optimises 'torque' and 'torque_change', "
-                         f'not {problem.cost!r}')
-    start = time.perf_counter()
-    if terms is None:
-        terms = default_terms(problem)
-    path = _Path(problem, terms)
-    if max_iterations is None:
-        # Newton (torque) converges quadratically, Gauss-Newton (torque change) linearly.
-        max_iterations = 50 if problem.cost == 'torque' else 200
-    terms_of = _COST_TERMS[problem.cost]
-    c = _initial_coefficients(path)
-    c, cost, iterations, ok, history, message = _newton(
-        path, terms_of, c, max_iterations, tol, deadline)
-    check = np.linspace(0.0, 1.0, 201)
-    if check_times is not None:
-        check = np.union1d(check, np.clip(np.asarray(check_times) / problem.duration, 0, 1))
-    base, phi = path.design(check, 1)
-    q_check = base[0] + phi[0] @ c
-    if ok and (np.any(q_check < problem.rom_lower) or np.any(q_check > problem.rom_upper)):
-        c, cost, extra, ok, message = _constrained(path, terms_of, c, check, deadline)
-        iterations += extra
-        history.append({'iteration': iterations, 'cost': cost, 'constrained': True})
-        message = 'converged on the range-of-motion boundary' if ok else message
+        start = fine.anchor
+        if initial is not None:
+            start = _warm_start(fine, initial.evaluate)
+            solver.mu_start = WARM_MU
+        if several:
+            # Rank the guesses on a coarser nested knot vector, refine the best exactly.
+            coarse = _Attempt(problem, uniform(segments // ratio)) if ratio > 1 else fine
+            trial = Solver(coarse.cost, coarse.limits, deadline, tol, COARSE_ITERATIONS)
+            best = None
+            for guess in coarse.guesses(True):
+                x, value, _, _ = trial.solve(guess)
+                if np.isfinite(value) and (best is None or value < best[1]):
+                    best = (x, value)
+            solver.iterations, solver.history = trial.iterations, trial.history
+            if best is not None:
+                p = coarse.path.full(best[0])
+                if ratio > 1:
+                    p = refinement(coarse.path.breaks, ratio) @ p
+                start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
+                start = fine.anchor if start is None else start
+        x, value, ok, message = solver.solve(start)
+        for k in range(REFINE_PASSES):
+            if not ok:
+                break
+            before = fine
+            fine, x, value, ok, message = _refine(fine, x, solver, k == 0)
+            if fine is before:
+                break
+    except DeadlineReached:
+        x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
+    p = fine.path.full(x)
+    polynomials = fine.path.polynomials(p)
 
     def evaluate(t):
-        tt = np.clip(np.asarray(t, dtype=float) / problem.duration, 0.0, 1.0)
-        base, phi = path.design(tt, 3)
-        return tuple(base[m] + phi[m] @ c for m in range(3))
+        return fine.path.evaluate(p, np.asarray(t, dtype=float), polynomials=polynomials)
 
-    return JointSolution(evaluate=evaluate, cost=cost, iterations=iterations,
-                         converged=bool(ok and np.isfinite(cost)), message=message,
-                         history=history, solve_time=time.perf_counter() - start)
+    return JointSolution(evaluate=evaluate, cost=value, iterations=solver.iterations,
+                         converged=bool(ok and np.isfinite(value)), message=message,
+                         history=solver.history, solve_time=time.perf_counter() - started)

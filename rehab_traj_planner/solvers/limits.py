@@ -1,0 +1,213 @@
+"""
+The limits of a reaching problem as inequality rows on the spline's free control points.
+
+Each row touches neighbouring control points only, so the interior point's
+Newton matrices stay banded. Linear rows hold the whole path by the convex-hull
+property (range of motion, max_excursion, joint speed); the hand corridor is a
+nonlinear row at check times, linearised at each step.
+"""
+
+import functools
+
+import numpy as np
+from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian
+from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_matrix, WIDTH
+
+CORRIDOR_CHECKS = 8       # corridor check times per segment
+SPEED_MARGIN = 1e-9       # relative: the speed rows stay this far below the limit (round-off)
+
+
+class _Rows:
+    """
+    Inequality rows g(x) <= b on the free variables, each with a few neighbouring entries.
+
+    ``cols`` (R, W) ascending and ``coefs`` (R, W) hold the Jacobian of g;
+    padding entries have coefficient 0.
+    """
+
+    def __len__(self):
+        return self.cols.shape[0]
+
+    def linearize(self, x):
+        """Refresh the Jacobian at x (linear rows keep theirs)."""
+
+    def direction(self, dx):
+        """Return G dx."""
+        return np.sum(self.coefs * dx[self.cols], axis=1)
+
+    def transpose(self, y):
+        """Return G^T y."""
+        return np.bincount(self.cols.ravel(), (self.coefs * y[:, None]).ravel(),
+                           minlength=self.size)
+
+    def add_weighted(self, band, sigma):
+        """Add G^T diag(sigma) G to an upper band matrix in place."""
+        width = self.cols.shape[1]
+        a, b = np.triu_indices(width)
+        rows = BAND + self.cols[:, a] - self.cols[:, b]
+        values = sigma[:, None] * self.coefs[:, a] * self.coefs[:, b]
+        values[:, a != b] *= np.where(self.cols[:, a] == self.cols[:, b], 0.0, 1.0)[:, a != b]
+        flat = rows * self.size + self.cols[:, b]
+        band += np.bincount(flat.ravel(), values.ravel(),
+                            minlength=band.size).reshape(band.shape)
+
+
+@functools.lru_cache(maxsize=64)
+def _polygon_rows(breaks, fixed):
+    """
+    Return the position and (unit-duration) velocity control polygons as local rows.
+
+    For each: cols (R, 6) and coefs (R, 6) on one joint's free control points,
+    and ends (R, 2), the weights of the fixed start and goal points. Rows of
+    fixed points only are constant (rest, or the end postures) and dropped.
+    """
+    count = len(breaks) - 1 + 5
+    out = []
+    for matrix in (np.eye(count), velocity_matrix(breaks, 1.0)):
+        free = matrix[:, fixed:count - fixed]
+        keep = np.any(free != 0.0, axis=1)
+        free, matrix = free[keep], matrix[keep]
+        first = np.minimum(np.argmax(free != 0.0, axis=1), max(free.shape[1] - WIDTH, 0))
+        cols = np.minimum(first[:, None] + np.arange(WIDTH), free.shape[1] - 1)
+        coefs = np.take_along_axis(free, cols, axis=1)
+        coefs[:, 1:] *= cols[:, 1:] != cols[:, :-1]
+        ends = np.column_stack((matrix[:, :fixed].sum(axis=1),
+                                matrix[:, count - fixed:].sum(axis=1)))
+        out.append((cols, coefs, ends))
+    return out
+
+
+class LinearLimits(_Rows):
+    """
+    The box and speed limits as linear rows on the free control points.
+
+    By the convex-hull property a path lies within the extremes of its control
+    polygon, and its velocity within those of the velocity spline's. (The
+    polygons after knot insertion would be closer to the curve, but their rows
+    outnumber the variables where a path rests on a bound: degenerate for the
+    interior point. Knots cut around the junctions serve instead.)
+    """
+
+    def __init__(self, path):
+        problem = path.problem
+        self.size = 2 * path.free
+        lower, upper = box(problem)
+        vmax = problem.max_joint_velocity
+        position, velocity = _polygon_rows(path.breaks, path.fixed)
+        cols, coefs, bounds = [], [], []
+        for j in range(2):
+            speed = np.inf if vmax is None else vmax[j] * (1.0 - SPEED_MARGIN)
+            ends = np.array([problem.start[j], problem.goal[j]])
+            for (c, g, e), scale, low, high in ((position, 1.0, lower[j], upper[j]),
+                                                (velocity, 1.0 / problem.duration, -speed,
+                                                 speed)):
+                const = scale * (e @ ends)
+                for bound, sign in ((high, 1.0), (low, -1.0)):
+                    if np.isfinite(bound):
+                        cols.append(2 * c + j)
+                        coefs.append(sign * scale * g)
+                        bounds.append(sign * (bound - const))
+        self.cols = np.concatenate(cols) if cols else np.zeros((0, WIDTH), dtype=int)
+        self.coefs = np.concatenate(coefs) if cols else np.zeros((0, WIDTH))
+        self.bounds = np.concatenate(bounds) if cols else np.zeros(0)
+        # The segment a row's control points centre on (for refining where limits bind).
+        self.segment = np.clip(self.cols[:, 0] // 2 + path.fixed, 0, path.segments - 1)
+
+    def slack(self, x):
+        """Return b - G x."""
+        return self.bounds - np.sum(self.coefs * x[self.cols], axis=1)
+
+
+class CorridorLimits(_Rows):
+    """
+    |n . (hand - hand0)| <= r at check times: the hand within r of the start-goal line.
+
+    Rows at CORRIDOR_CHECKS times per segment, linearised (Gauss-Newton) each step.
+    """
+
+    def __init__(self, path):
+        problem = path.problem
+        self.path, self.size = path, 2 * path.free
+        self.radius = problem.hand_corridor
+        hand = forward_kinematics(problem.arm, np.stack((problem.start, problem.goal)))
+        along = hand[1] - hand[0]
+        self.origin = hand[0]
+        self.normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+        n = path.segments
+        x = (np.arange(CORRIDOR_CHECKS) + 0.5) / CORRIDOR_CHECKS
+        self.seg = np.repeat(np.arange(n), CORRIDOR_CHECKS)
+        self.basis = path.basis(self.seg, np.tile(x, n), 1)[0]               # (c, 6)
+        local = 2 * self.seg[:, None] + np.arange(LOCAL) - 2 * path.fixed
+        self._inside = (local >= 0) & (local < self.size)
+        self.cols = np.tile(np.clip(local, 0, self.size - 1), (2, 1))
+        self.coefs = np.zeros(self.cols.shape)
+        self.segment = np.tile(self.seg, 2)
+
+    def _distance(self, x):
+        p = self.path.full(x)
+        q = self.path.values(p, self.seg, [self.basis])[0]
+        return q, (forward_kinematics(self.path.problem.arm, q) - self.origin) @ self.normal
+
+    def slack(self, x):
+        """Return r - d and r + d at the check times."""
+        _, d = self._distance(x)
+        return np.concatenate((self.radius - d, self.radius + d))
+
+    def linearize(self, x):
+        """dd/dP_local = n^T J_hand(q) B."""
+        q, _ = self._distance(x)
+        grad = np.einsum('i,nij->nj', self.normal, jacobian(self.path.problem.arm, q))
+        local = (self.basis[:, :, None] * grad[:, None, :]).reshape(-1, LOCAL) * self._inside
+        self.coefs = np.concatenate((local, -local))
+
+
+class Limits:
+    """All inequality rows of a problem, stacked: slack(x) = b - g(x) > 0 inside."""
+
+    def __init__(self, sets):
+        self.sets = [part for part in sets if len(part)]
+        self.sizes = [len(part) for part in self.sets]
+
+    def __len__(self):
+        return sum(self.sizes)
+
+    def _split(self, y):
+        return np.split(y, np.cumsum(self.sizes)[:-1])
+
+    def slack(self, x):
+        return np.concatenate([part.slack(x) for part in self.sets]) if self.sets \
+            else np.zeros(0)
+
+    def strict(self, x):
+        return all(np.all(part.slack(x) > 0.0) for part in self.sets)
+
+    def linearize(self, x):
+        for part in self.sets:
+            part.linearize(x)
+
+    def direction(self, dx):
+        return np.concatenate([part.direction(dx) for part in self.sets])
+
+    def transpose(self, y):
+        return sum(part.transpose(v) for part, v in zip(self.sets, self._split(y)))
+
+    def add_weighted(self, band, sigma):
+        for part, v in zip(self.sets, self._split(sigma)):
+            part.add_weighted(band, v)
+
+    def binding(self, x, segments, tol=1e-6):
+        """Return a bool per segment: some row there has slack below tol (it binds)."""
+        out = np.zeros(segments, dtype=bool)
+        for part in self.sets:
+            out[part.segment[part.slack(x) < tol]] = True
+        return out
+
+
+def box(problem):
+    """Return per-joint lower and upper bounds: the range of motion and the excursion limit."""
+    lower, upper = problem.rom_lower.copy(), problem.rom_upper.copy()
+    if problem.max_excursion > 0.0:
+        lo = np.minimum(problem.start, problem.goal) - problem.max_excursion
+        hi = np.maximum(problem.start, problem.goal) + problem.max_excursion
+        lower, upper = np.maximum(lower, lo), np.minimum(upper, hi)
+    return lower, upper
