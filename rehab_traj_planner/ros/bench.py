@@ -10,7 +10,8 @@ the normal and the flexor-tightness arm. Targets (normal arm): p50 <=
 10 ms, p99 <= 30 ms. Run with ``python -m rehab_traj_planner.ros.bench``.
 
 ``--soak`` (``make soak``, not in CI) instead sends 2,000 random reaches
-of the flexor-tightness arm, one after another, to the planner running as
+of the flexor-tightness arm (500 distinct ones, the same in each quarter),
+one after another, to the planner running as
 its own process, and reports its resident memory growth (target < 10 MB)
 and the p99 latency of the last quarter against the first (target within
 20 %), and how many requests hit ``planning_time_limit``.
@@ -142,7 +143,10 @@ def soak(plans=SOAK_PLANS, patient=FLEXOR_TIGHTNESS, report=print, warmup=50):
     try:
         with RosSession(domain_id=domain) as session:
             client = _connect(session, ('diagnostics',))
-            reaches = random_reaches(patient, warmup + plans)
+            # The same reaches in every quarter, so that the quarters' latencies compare
+            # the node over time, not one random sample of reaches with another.
+            quarter = random_reaches(patient, plans // 4)
+            reaches = quarter[:warmup] + quarter * 4
             for i, (start, goal) in enumerate(reaches):
                 if i == warmup:
                     rss_start = resident_mb(server.pid)
