@@ -8,6 +8,7 @@
       height: 0.0          # m
       body_mass: 80.0      # kg
       sex: male
+      side: right          # right (the paper's) or left
       length: [0.298, 0.419]      # m, shoulder-elbow, elbow-fingertip
       mass: [2.089, 1.912]        # kg
       com: [0.152, 0.181]         # m from the proximal joint
@@ -25,6 +26,10 @@
       lower: [-0.3490658503988659, 0.0]
       upper: [2.0943951023931953, 2.356194490192345]
     max_joint_velocity: [6.283185307179586, 6.283185307179586]   # rad/s (360 deg/s)
+    # No joint goes further than this beyond its start-goal interval; 0 = off.
+    max_excursion: 0.5235987755982988   # rad (30 deg)
+    hand_corridor: 0.0                  # m from the straight start-goal line; 0 = off
+    boundary_acceleration: free         # 'free' (the paper) or 'zero' (no torque step)
     assistance:
       voluntary_capacity: [4.0, 3.0]   # N m the patient produces voluntarily
       level: 1.0                       # share of the deficit the robot supplies

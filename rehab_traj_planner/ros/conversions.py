@@ -320,6 +320,8 @@ def patient_parameter_descriptors(read_only=()):
             extra.append(f'exactly {spec.size} values')
         if spec.exclusive_minimum:
             extra.append(f'each value > {spec.minimum:g}')
+        if spec.choices:
+            extra.append(f"one of {', '.join(spec.choices)}")
         if locked:
             extra.append('read-only: locked by lock_safety_limits')
         descriptor = parameter_descriptor(spec.description, spec.kind, spec.minimum,

@@ -12,6 +12,7 @@ check times), handled by Newton and a primal-dual interior point whose Newton
 systems stay banded (solvers.interior).
 """
 
+import dataclasses
 import math
 import time
 
@@ -290,6 +291,17 @@ def _hand_guess(path):
     return path.free_of(q)
 
 
+def _uncorridored_guess(path):
+    """Control points of the optimum without the corridor, when it leaves the corridor room."""
+    try:
+        free = solve_fast(dataclasses.replace(path.problem, hand_corridor=0.0))
+    except InfeasibleError:
+        return None
+    if not free.converged:
+        return None
+    return path.free_of(free.evaluate(greville(path.breaks, path.tf))[0])
+
+
 def _park_guess(path):
     """Move to the posture of least static torque inside the box, rest there, move on."""
     problem = path.problem
@@ -381,8 +393,9 @@ class _Attempt:
         if problem.hand_corridor > 0.0:
             sets.append(CorridorLimits(path))
         self.limits = Limits(sets)
-        candidates = [_hand_guess(path)] if problem.hand_corridor > 0.0 else \
-            [_joint_guess(path), _cruise_guess(path)]
+        candidates = [_joint_guess(path), _cruise_guess(path)]
+        if problem.hand_corridor > 0.0:
+            candidates = [_hand_guess(path)] + candidates + [_uncorridored_guess(path)]
         self.anchor = None
         for guess in candidates:
             if guess is not None:
@@ -395,7 +408,9 @@ class _Attempt:
                 break
         if self.anchor is None:
             why = ('the hand corridor: its straight line leaves the workspace or the range of '
-                   'motion' if problem.hand_corridor > 0.0 else
+                   'motion, and neither the joint-space paths nor the optimum without the '
+                   'corridor keep to it (no starting path inside it)'
+                   if problem.hand_corridor > 0.0 else
                    'the range of motion, excursion and speed limits')
             raise InfeasibleError(f'no path found within {why}')
 

@@ -127,8 +127,10 @@ def test_locked_safety_limits_are_read_only_for_the_life_of_the_node(session):
         name for name in planner_node.SAFETY_LIMITS if name in NORMAL.parameters)
     assert {'range_of_motion.lower', 'range_of_motion.upper', 'max_joint_velocity',
             'assistance.max_robot_torque'} <= set(rig.planner.locked_limits)
+    assert len(rig.planner.locked_limits) == 6      # max_excursion, hand_corridor too
     for name in rig.planner.locked_limits:
-        value = [0.5 * v for v in NORMAL.parameters[name]]
+        old = NORMAL.parameters[name]
+        value = [0.5 * v for v in old] if isinstance(old, list) else old + 0.1
         result = rig.planner.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and 'read-only' in result.reason, (name, result.reason)
     assert rig.planner.patient.parameters == NORMAL.parameters

@@ -178,6 +178,7 @@ def test_bad_arguments_raise_value_error(kwargs, message):
                                          ('S1', (-20.0, 25.0)), ('S3', (120.0, 135.0))])
 @pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS], ids=lambda p: p.name)
 def test_goals_on_the_range_of_motion_boundary(start, goal, patient):
+    patient = patient_from_parameters(dict(patient.parameters, max_excursion=0.0))
     plan = plan_reach(POSTURES[start], np.radians(goal), 0.9, patient=patient)
     assert np.all(plan.q >= patient.rom_lower) and np.all(plan.q <= patient.rom_upper)
     assert np.array_equal(plan.q[-1], np.radians(goal))
@@ -267,3 +268,23 @@ def test_the_envelope_holds_between_samples_too():
     with pytest.raises(PlanningError, match='elbow'):
         plan_reach(POSTURES['S1'], POSTURES['T3'], 0.9, patient=patient, rate=4.0,
                    solver='gradient')
+
+
+def test_zero_end_acceleration_costs_less_the_finer_the_path():
+    """
+    Under J = int tau^T tau, qdd(0) = qdd(T) = 0 only adds a short torque ramp.
+
+    Paths with zero end acceleration come arbitrarily close to the free
+    optimum (in L2), so J falls towards it as the path is resolved more
+    finely and the ramp gets shorter: the ramp is as short as the
+    resolution allows.
+    """
+    def cost(ends, segments=None):
+        problem = ReachProblem(POSTURES['S3'], POSTURES['T1'], 0.66, NORMAL.arm,
+                               boundary_acceleration=ends)
+        solution = solve_fast(problem, segments=segments)
+        assert solution.converged
+        return solution.cost
+    free = cost('free')
+    coarse, fine = cost('zero', 16), cost('zero', 64)   # nested knot vectors
+    assert free < fine < coarse

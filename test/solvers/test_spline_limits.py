@@ -98,17 +98,35 @@ def test_a_reach_just_slower_than_the_speed_limit_allows_is_planned_at_that_limi
 
 def test_the_six_second_tightness_detour_and_its_excursion_limit():
     start, goal = np.radians([-7.55, 94.44]), np.radians([10.61, 38.23])
-    plan = plan_reach(start, goal, 6.0, patient=FLEXOR_TIGHTNESS)
+    unlimited = patient_from_parameters({**FLEXOR_TIGHTNESS.parameters, 'max_excursion': 0.0})
+    plan = plan_reach(start, goal, 6.0, patient=unlimited)
     assert plan.converged
     # The free optimum parks the shoulder at full flexion, where the tight flexors go slack.
     assert plan.q[:, 0].max() == pytest.approx(FLEXOR_TIGHTNESS.rom_upper[0], abs=1e-6)
+    # The shipped profile's default limit, 30 deg beyond the start-goal interval, holds.
     limit = math.radians(30.0)
-    problem = problem_for(FLEXOR_TIGHTNESS, start, goal, 6.0, max_excursion=limit)
-    bounded = solve_fast(problem)
+    assert FLEXOR_TIGHTNESS.max_excursion == pytest.approx(limit)
+    bounded = plan_reach(start, goal, 6.0, patient=FLEXOR_TIGHTNESS)
     assert bounded.converged
-    _, q, _ = assert_within_limits(problem, bounded)
-    assert q[:, 0].max() <= max(start[0], goal[0]) + limit + ROM_SLACK
+    t = np.linspace(0.0, 6.0, 6001)
+    q = bounded.evaluate(t)[0]
+    low, high = np.minimum(start, goal) - limit, np.maximum(start, goal) + limit
+    assert np.all(q >= low - ROM_SLACK) and np.all(q <= high + ROM_SLACK)
     assert bounded.cost > plan.cost
+
+
+def test_a_corridor_whose_straight_line_the_arm_cannot_follow_is_still_planned():
+    # S1-T3's straight line passes closer to the shoulder than the elbow can bend, but a
+    # 0.3 m corridor has room for a curved path.
+    patient = patient_from_parameters({**NORMAL.parameters, 'hand_corridor': 0.3})
+    start, goal = POSTURES['S1'], POSTURES['T3']
+    plan = plan_reach(start, goal, 0.9, patient=patient)
+    hand = forward_kinematics(patient.arm, plan.evaluate(np.linspace(0.0, 0.9, 901))[0])
+    ends = forward_kinematics(patient.arm, np.stack((start, goal)))
+    along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+    rel = hand - ends[0]
+    offset = np.abs(along[0] * rel[:, 1] - along[1] * rel[:, 0])
+    assert offset.max() <= 0.3 + 1e-4
 
 
 def test_the_slowest_tightness_reach_converges():
