@@ -14,7 +14,8 @@ from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.solvers.fast import InfeasibleError, solve_fast
 from rehab_traj_planner.solvers.gradient import solve_gradient
 from rehab_traj_planner.solvers.polynomial import solve_polynomial
-from rehab_traj_planner.solvers.problem import COSTS, minimum_jerk_motion, ReachProblem
+from rehab_traj_planner.solvers.problem import (COSTS, minimum_jerk_motion, ReachProblem,
+                                                TIME_LIMIT_MESSAGE)
 from scipy import ndimage
 
 SOLVER_FUNCTIONS = {'fast': solve_fast, 'gradient': solve_gradient}   # name -> JointSolution
@@ -29,6 +30,10 @@ CORRIDOR_GRID = math.radians(0.5)   # joint grid on which a corridor's passage i
 
 class PlanningError(RuntimeError):
     """No safe plan: the solver did not converge or the plan leaves the safety envelope."""
+
+
+class PlanningTimeout(PlanningError):
+    """The solver was stopped at the request's time limit."""
 
 
 @dataclass
@@ -167,12 +172,16 @@ def _check_corridor_passable(patient, start, goal):
                 f'its max_excursion of {math.degrees(patient.max_excursion):.0f} deg')
 
 
-def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK):
+def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK, duration=None):
     """
     Raise PlanningError if any sample leaves the safety envelope.
 
     The envelope: the range of motion (by > slack), the speed limit, the
     excursion limit (by > slack) and the hand corridor (these two when set).
+    With the reach's ``duration`` (s) the speed-limit reason names the shortest
+    feasible duration: the time-scaled motion q(t T / T') has joint speeds
+    T / T' times those of q, so T' = T max_j(peak_j / limit_j) (exact for a
+    time-scalable cost such as jerk, an estimate for the torque costs).
     """
     joints = ('shoulder', 'elbow')
     for bound, sign, word in ((patient.rom_lower, -1.0, 'below'),
@@ -185,12 +194,19 @@ def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK):
                 f"{word} this patient's range {math.degrees(patient.rom_lower[worst[1]]):.0f}.."
                 f'{math.degrees(patient.rom_upper[worst[1]]):.0f} deg')
     peak = np.max(np.abs(qd), axis=0)
+    limit = np.asarray(patient.max_joint_velocity, dtype=float)
     for j in range(2):
-        if peak[j] > patient.max_joint_velocity[j]:
+        if peak[j] > limit[j]:
+            shortest = ''
+            if duration is not None:
+                with np.errstate(divide='ignore'):
+                    ratio = float(np.max(peak / limit))
+                shortest = (f' (the shortest feasible duration is about '
+                            f'{math.ceil(duration * ratio * 100.0) / 100.0:.2f} s)')
             raise PlanningError(
                 f'the plan needs {joints[j]} speed {math.degrees(peak[j]):.0f} deg/s, above this '
-                f"patient's limit {math.degrees(patient.max_joint_velocity[j]):.0f} deg/s: "
-                'give the reach more time')
+                f"patient's limit {math.degrees(limit[j]):.0f} deg/s: "
+                f'give the reach more time{shortest}')
     if patient.max_excursion > 0.0:
         overshoot = joint_overshoot(q, start, goal)
         j = int(np.argmax(overshoot))
@@ -206,6 +222,34 @@ def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK):
                 f'the plan takes the hand {stray * 1e3:.1f} mm from the straight start-goal '
                 f"line, outside this patient's hand_corridor of "
                 f'{patient.hand_corridor * 1e3:.1f} mm')
+
+
+def check_envelope(patient, t, q, qd, effort=None, qdd=None):
+    """
+    Raise PlanningError unless every sample is inside the patient's safety envelope.
+
+    The samples (times t, s; q, rad; qd, rad/s; effort, N m, and qdd,
+    rad/s^2, each optional) must be finite, inside the envelope from the
+    first to the last sample (range of motion, joint-speed limit, excursion
+    and corridor), and |effort| within the robot's torque limit.
+    The node's pre-publish gate and the mock robot apply it to the
+    trajectory as published.
+    """
+    arrays = [np.asarray(a, dtype=float) for a in (t, q, qd, effort, qdd) if a is not None]
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        raise PlanningError('the trajectory is not finite')
+    _check_envelope(patient, arrays[1], arrays[2], arrays[1][0], arrays[1][-1],
+                    slack=ROM_ROUND_OFF, duration=float(arrays[0][-1]))
+    if effort is not None:
+        effort = arrays[3]
+        limit = np.asarray(patient.max_robot_torque, dtype=float)
+        excess = np.abs(effort) - limit
+        if np.any(excess > 1e-12):
+            j = int(np.argmax(np.max(excess, axis=0)))
+            raise PlanningError(
+                f"the trajectory's {('shoulder', 'elbow')[j]} effort "
+                f"{float(np.max(np.abs(effort[:, j]))):.2f} N m exceeds the robot's torque "
+                f'limit {limit[j]:.2f} N m')
 
 
 def _jerk_solution(problem):
@@ -224,17 +268,20 @@ def _jerk_solution(problem):
     return evaluate, cost, 0, 'closed form'
 
 
-def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque', rate=100.0):
+def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque', rate=100.0,
+               time_limit=None):
     """
     Plan a rest-to-rest reach from ``start`` to ``goal`` (rad) in ``duration`` s.
 
     ``patient`` comes from load_patient(); None is the Table 1 arm with no
     muscles. ``solver`` is 'fast' or 'gradient' (the paper's, Appendix B);
-    ``cost`` is 'torque' (eq. 22), 'torque_change' or 'jerk'. Raises
-    ValueError for bad arguments and PlanningError when no safe plan exists:
-    the solver did not converge, the plan leaves the patient's safety
-    envelope (range of motion, speed limit, max_excursion, hand_corridor; a
-    plan is refused, never clipped), or no path can keep to the corridor.
+    ``cost`` is 'torque' (eq. 22), 'torque_change' or 'jerk'. ``time_limit``
+    (s; None or 0 = none) bounds the solve: past it PlanningTimeout is
+    raised. Raises ValueError for bad arguments and PlanningError when no
+    safe plan exists: the solver did not converge, the plan leaves the
+    patient's safety envelope (range of motion, speed limit, max_excursion,
+    hand_corridor; a plan is refused, never clipped), or no path can keep
+    to the corridor.
     """
     start, goal = _posture(start, 'start'), _posture(goal, 'goal')
     patient = NORMAL if patient is None else patient
@@ -253,6 +300,12 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
         raise ValueError(f'solver must be one of {", ".join(SOLVERS)}, got {solver!r}')
     if cost not in COSTS:
         raise ValueError(f'cost must be one of {", ".join(COSTS)}, got {cost!r}')
+    try:
+        time_limit = float(time_limit or 0.0)
+    except (TypeError, ValueError):
+        raise ValueError(f'time_limit must be a number of s, got {time_limit!r}') from None
+    if not (math.isfinite(time_limit) and time_limit >= 0.0):
+        raise ValueError(f'time_limit must be >= 0 s (0: no limit), got {time_limit}')
     if solver == 'gradient' and cost != 'jerk' and patient.boundary_acceleration != 'free':
         raise ValueError("the gradient solver (the paper's, Appendix B) leaves the end "
                          "accelerations free: use boundary_acceleration 'free' or the fast "
@@ -270,17 +323,20 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
                            boundary_acceleration=patient.boundary_acceleration)
     t = sample_times(duration, rate)
     began = time.perf_counter()
+    deadline = began + time_limit if time_limit > 0.0 else None
     if cost == 'jerk':
         evaluate, value, iterations, message = _jerk_solution(problem)
         history = []
     else:
         try:
             if solver == 'fast' and cost == 'torque_change':
-                solution = solve_polynomial(problem, check_times=t)
+                solution = solve_polynomial(problem, check_times=t, deadline=deadline)
             else:
-                solution = SOLVER_FUNCTIONS[solver](problem)
+                solution = SOLVER_FUNCTIONS[solver](problem, deadline=deadline)
         except InfeasibleError as err:
             raise PlanningError(str(err)) from None
+        if not solution.converged and solution.message == TIME_LIMIT_MESSAGE:
+            raise PlanningTimeout(f'no plan within {time_limit:g} s')
         if not solution.converged:
             raise PlanningError(f'the {solver} solver did not converge: {solution.message}')
         evaluate, value = solution.evaluate, solution.cost
@@ -289,13 +345,13 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     # The envelope must hold between the samples too, where a controller interpolates.
     dense = np.linspace(0.0, duration, max(t.size, int(ENVELOPE_RATE * duration) + 1))
     q_dense, qd_dense = evaluate(dense)[:2]
-    _check_envelope(patient, q_dense, qd_dense, start, goal)
+    _check_envelope(patient, q_dense, qd_dense, start, goal, duration=duration)
     q, qd, qdd = evaluate(t)
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
     # The published samples: inside but for round-off, which alone is put on the bound
     # (no clip that could hide a larger excess from a test).
-    _check_envelope(patient, q, qd, start, goal, slack=ROM_ROUND_OFF)
+    _check_envelope(patient, q, qd, start, goal, slack=ROM_ROUND_OFF, duration=duration)
     lower, upper = patient.rom_lower, patient.rom_upper
     q = np.where((q < lower) & (q >= lower - ROM_ROUND_OFF), lower, q)
     q = np.where((q > upper) & (q <= upper + ROM_ROUND_OFF), upper, q)

@@ -19,9 +19,17 @@ DEMO_PATIENTS = ('normal', 'flexor_tightness')   # the paper's two arms
 
 
 def serve(argv):
-    """Run the planner node (`ros2 run rehab_traj_planner planner_node`); returns the exit code."""
+    """
+    Run the planner node (`ros2 run rehab_traj_planner planner_node`); returns the exit code.
+
+    ``--managed`` runs the lifecycle node, as ``--ros-args -p managed:=true`` does.
+    """
     from rehab_traj_planner.ros.planner_node import main
-    return main(['rehab_traj_planner'] + list(argv or []))
+    argv = list(argv or [])
+    if '--managed' in argv[:argv.index('--ros-args') if '--ros-args' in argv else None]:
+        argv.remove('--managed')
+        argv += ['--ros-args', '-p', 'managed:=true']
+    return main(['rehab_traj_planner'] + argv)
 
 
 def mock_robot(argv):
@@ -80,7 +88,11 @@ class DemoRun:
         from rehab_traj_planner.ros.harness import PlannerClient, wait_until
         context = session.context
         self.namespace = namespace
-        self.planner = session.spin(PlannerNode(context=context, namespace=namespace))
+        # No planning_time_limit: the planner shares this Python process (and its GIL)
+        # with the simulated robot, so its wall-clock solve time is not its own.
+        self.planner = session.spin(PlannerNode(
+            context=context, namespace=namespace,
+            parameter_overrides=[Parameter('planning_time_limit', value=0.0)]))
         self.robot = session.spin(MockRobotNode(
             context=context, namespace=namespace,
             parameter_overrides=[Parameter('real_time_factor', value=0.0)]))

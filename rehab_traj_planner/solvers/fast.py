@@ -24,7 +24,7 @@ from rehab_traj_planner.model.muscles import passive_force
 from rehab_traj_planner.solvers.interior import DeadlineReached, Solver
 from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, LinearLimits
 from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
-    minimum_jerk_profile
+    minimum_jerk_profile, TIME_LIMIT_MESSAGE
 from rehab_traj_planner.solvers.spline import BAND, gauss, greville, interpolate, LOCAL, \
     QuinticPath, refinement, split, uniform, WIDTH
 
@@ -42,7 +42,6 @@ CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
-TIME_LIMIT_MESSAGE = 'time limit reached'
 JOINTS = ('shoulder', 'elbow')
 
 

@@ -27,8 +27,8 @@ from rehab_traj_planner.ros.conversions import (check_planned_trajectory, diagno
                                                 joint_trajectory_to_arrays, path_to_arrays,
                                                 stamp_nanoseconds, tracking_report_to_msg,
                                                 validate_trajectory_msg)
-from rehab_traj_planner.ros.harness import (as_overrides, PlannerClient, RosSession,
-                                            session_domain_id, stop_process, wait_until)
+from rehab_traj_planner.ros.harness import (as_overrides, finish_process, PlannerClient,
+                                            RosSession, session_domain_id, wait_until)
 from rehab_traj_planner.ros.planner_node import PlannerNode
 from sensor_msgs.msg import JointState
 import yaml
@@ -366,7 +366,7 @@ def test_start_from_the_latest_joint_state_matched_by_name(session):
     state = JointState(name=['wrist', 'elbow', 'shoulder'],
                        position=[0.3, float(q0[1]), float(q0[0])], velocity=[0.0, 0.0, 0.0])
     publisher.publish(state)
-    wait_until(lambda: rig.planner._joint_state is not None, 5.0)
+    wait_until(lambda: rig.planner.latest_joint_state() is not None, 5.0)
     goal = hand(NORMAL, 'T2')
     seen = rig.client.count('trajectories')
     response, status = rig.plan(None, goal)
@@ -380,13 +380,13 @@ def test_start_from_the_latest_joint_state_matched_by_name(session):
     # A moving arm is no start for a rest-to-rest reach.
     state.velocity = [0.0, 0.5, 0.0]
     publisher.publish(state)
-    wait_until(lambda: list(rig.planner._joint_state.velocity)[1] == 0.5, 5.0)
+    wait_until(lambda: list(rig.planner.latest_joint_state().velocity)[1] == 0.5, 5.0)
     _, status = rig.plan(None, goal)
     assert status.level == DiagnosticStatus.ERROR and 'the arm is moving' in status.message
     state.name = ['shoulder', 'knee']
     state.position, state.velocity = [0.1, 0.2], []
     publisher.publish(state)
-    wait_until(lambda: 'knee' in rig.planner._joint_state.name, 5.0)
+    wait_until(lambda: 'knee' in rig.planner.latest_joint_state().name, 5.0)
     _, status = rig.plan(None, goal)
     assert "joint_states has no joint 'elbow'" in status.message
 
@@ -452,10 +452,7 @@ def test_the_planner_runs_as_its_own_process(tmp_path):
         assert stamp_nanoseconds(response.plan.poses[-1].header.stamp) == 720_000_000
     finally:
         ros.close()
-        code = stop_process(process)
-        log.seek(0)
-        output = log.read()
-        log.close()
+        code, output = finish_process(process, log)
     assert code == 0, output
     assert 'plan request failed: goal (0.90, 0.10) m is out of reach' in output
 
