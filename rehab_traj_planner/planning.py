@@ -268,6 +268,16 @@ def _jerk_solution(problem):
     return evaluate, cost, 0, 'closed form'
 
 
+def reach_problem(patient, start, goal, duration, cost='torque'):
+    """Return the ReachProblem of a request: the patient's arm, muscles and every limit."""
+    return ReachProblem(np.asarray(start, dtype=float), np.asarray(goal, dtype=float),
+                        duration, patient.arm, patient.muscles, patient.rom_lower,
+                        patient.rom_upper, cost, max_joint_velocity=patient.max_joint_velocity,
+                        max_excursion=patient.max_excursion,
+                        hand_corridor=patient.hand_corridor,
+                        boundary_acceleration=patient.boundary_acceleration)
+
+
 def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque', rate=100.0,
                time_limit=None):
     """
@@ -315,12 +325,7 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     if np.allclose(start, goal, atol=1e-9):
         raise ValueError('start and goal are the same posture: there is nothing to plan')
     _check_corridor_passable(patient, start, goal)
-    problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
-                           patient.rom_lower, patient.rom_upper, cost,
-                           max_joint_velocity=patient.max_joint_velocity,
-                           max_excursion=patient.max_excursion,
-                           hand_corridor=patient.hand_corridor,
-                           boundary_acceleration=patient.boundary_acceleration)
+    problem = reach_problem(patient, start, goal, duration, cost)
     t = sample_times(duration, rate)
     began = time.perf_counter()
     deadline = began + time_limit if time_limit > 0.0 else None

@@ -22,7 +22,7 @@ from rehab_traj_planner.model.dynamics import forward_dynamics
 from rehab_traj_planner.model.muscles import N_MUSCLES, PAPER_F0
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import PAPER_REACHES, POSTURES, TABLE5_DURATIONS
-from rehab_traj_planner.planning import plan_reach, PlanningError
+from rehab_traj_planner.planning import plan_reach, PlanningError, reach_problem
 from rehab_traj_planner.solvers.fast import default_segments, solve_fast
 from rehab_traj_planner.solvers.problem import ReachProblem
 from scipy.integrate import solve_ivp
@@ -173,9 +173,7 @@ def run_sweep(seed, count):
         fastest = float(np.max(np.abs(goal - start) / patient.max_joint_velocity))
         gap = math.nan
         if plan is not None:
-            problem = ReachProblem(start, goal, duration, patient.arm, patient.muscles,
-                                   patient.rom_lower, patient.rom_upper,
-                                   max_joint_velocity=patient.max_joint_velocity)
+            problem = reach_problem(patient, start, goal, duration)
             fine = solve_fast(problem, segments=2 * default_segments(problem),
                               initial=plan)
             gap = abs(plan.cost - fine.cost) / fine.cost if fine.converged else math.inf
@@ -183,7 +181,7 @@ def run_sweep(seed, count):
         infeasible = duration <= fastest * (1.0 + 1e-6)
         rows.append({'kind': kind, 'duration': duration, 'ms': seconds * 1e3,
                      'outcome': outcome, 'infeasible': infeasible, 'gap': gap,
-                     'message': message})
+                     'message': message, 'detour': plan.detour if plan else None})
         if outcome == 'ok' and not gap <= 1e-5:
             print(f'  gap {gap:.1e}: {kind} {np.degrees(start).round(2)} -> '
                   f'{np.degrees(goal).round(2)} deg, {duration:.3f} s', flush=True)
@@ -198,6 +196,7 @@ def run_sweep(seed, count):
             band = [r for r in rows if r['kind'] == kind and low <= r['duration'] < high]
             _print_band(kind, f'{low:g}-{high:g}', band)
     _print_band('all', '0.05-20', rows)
+    _print_detours(rows)
     ms = [r['ms'] for r in rows if r['outcome'] == 'ok']
     defects = sum(r['outcome'] != 'ok' and not r['infeasible'] for r in rows)
     worst_gap = max((r['gap'] for r in rows if r['outcome'] == 'ok'), default=0.0)
@@ -209,6 +208,23 @@ def run_sweep(seed, count):
           f'(targets {SWEEP_TARGETS_MS[0]:g}/{SWEEP_TARGETS_MS[1]:g}/{SWEEP_TARGETS_MS[2]:g} ms): '
           f'{"met" if met else "MISSED"}', flush=True)
     return rows, met
+
+
+def _print_detours(rows):
+    """Print the detour report (issue 10) of the planned sweep requests by duration band."""
+    print('detour report of the planned requests (max over the band; median in brackets):')
+    print(f'{"duration s":<12}{"plans":>6}{"overshoot deg":>22}{"path length ratio":>22}'
+          f'{"dwell fraction":>20}')
+    for low, high in SWEEP_BANDS:
+        found = [r['detour'] for r in rows if r['detour'] and low <= r['duration'] < high]
+        if not found:
+            continue
+        over = [math.degrees(max(d.max_overshoot)) for d in found]
+        ratio = [d.path_length_ratio for d in found]
+        dwell = [d.dwell_fraction for d in found]
+        print(f'{f"{low:g}-{high:g}":<12}{len(found):>6}'
+              + ''.join(f'{max(v):>13.2f} ({_percentile(v, 50):5.2f})'
+                        for v in (over, ratio, dwell)), flush=True)
 
 
 def _print_band(kind, label, band):
