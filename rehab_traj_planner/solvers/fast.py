@@ -239,11 +239,12 @@ class TorqueCost:
     def _block(self, blk, p, order):
         """Return J, local gradients, Hessian blocks and z-space Gauss-Newton of one block set."""
         q, qd, qdd = self.path.values(p, blk.node_seg, blk.basis)
+        if order == 0:
+            tau = self._torque(q, qd, qdd)
+            return (float(np.vdot(blk.w[:, None] * tau, tau)),)
         tau, dq, dqd, mass = inverse_dynamics_partials(self.arm, q, qd, qdd, self.muscles)
         wtau = blk.w[:, None] * tau
         cost = float(np.vdot(wtau, tau))
-        if order == 0:
-            return (cost,)
         lift = blk.lift
         dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
         gz = 2.0 * np.einsum('nij,ni->nj', dz, wtau)                  # dJ/dz per node
@@ -275,7 +276,7 @@ def _cruise_guess(path):
 
 def _cruise_steps(path):
     """Return P_{i+1} - P_i per unit velocity control point, 0 where V_i is fixed at rest."""
-    d = np.diag(path.velocity_rows(), 1)
+    d = path.velocity_scale()
     free = np.zeros(d.size, dtype=bool)
     free[path.fixed - 1:path.count - path.fixed] = True
     return np.where(free, 1.0 / d, 0.0)
@@ -502,7 +503,10 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
                 if ratio > 1:
                     p = refinement(coarse.path.breaks, ratio) @ p
                 start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
-                start = fine.anchor if start is None else start
+                if start is None:
+                    start = fine.anchor
+                else:   # the coarse optimum, exactly on the fine knots: a warm start
+                    solver.mu_start = WARM_MU
         x, value, ok, message = solver.solve(start)
         for k in range(REFINE_PASSES):
             if not ok:

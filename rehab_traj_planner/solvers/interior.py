@@ -68,7 +68,7 @@ class Solver:
         """Minimise from a strictly feasible x; return x, J, ok, message."""
         x, value, ok, message, inside = self._newton(x)
         if inside is not None:
-            x, value, ok, message = self._interior(inside)
+            x, value, ok, message = self._interior(*inside)
         self.last = (value, ok)
         return x, value, ok, message
 
@@ -77,7 +77,8 @@ class Solver:
         Newton with Armijo backtracking while no limit binds.
 
         Returns x, J, ok, message and, if a step would cross a limit, the last
-        strictly feasible iterate to hand to the interior point (else None).
+        strictly feasible iterate and its cost terms to hand to the interior
+        point (else None).
         """
         terms = self.cost(x)
         for _ in range(self.max_iterations):
@@ -93,7 +94,7 @@ class Solver:
             while True:
                 trial = x + alpha * step
                 if not self.limits.strict(trial):
-                    return x, value, False, '', x
+                    return x, value, False, '', (x, terms)
                 candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
                 if np.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
                     break
@@ -106,7 +107,7 @@ class Solver:
             terms = candidate if candidate[1] is not None else self.cost(x)
         return x, terms[0], False, 'iteration limit reached', None
 
-    def _interior(self, x):
+    def _interior(self, x, terms):
         """
         Primal-dual barrier method for g(x) <= b from a strictly feasible x.
 
@@ -117,15 +118,15 @@ class Solver:
         """
         lim = self.limits
         m = len(lim)
-        terms = self.cost(x)
         scale = max(terms[0], 1e-300) / m
         mu_final = 1e-10 * scale
         mu = max(self.mu_start * scale, mu_final)
         s = lim.slack(x)
         lam = mu / s
-        for _ in range(self.max_iterations):
+        for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
-            self._tick(value)
+            if k:   # the first iterate was counted by Newton
+                self._tick(value)
             lim.linearize(x)
             sigma = np.maximum(lam, mu / s) / s      # never below the primal barrier curvature
             sigma_band = np.zeros_like(terms[2])

@@ -11,7 +11,7 @@ import functools
 
 import numpy as np
 from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian
-from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_matrix, WIDTH
+from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_scale, WIDTH
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 SPEED_MARGIN = 1e-9       # relative: the speed rows stay this far below the limit (round-off)
@@ -42,14 +42,19 @@ class _Rows:
 
     def add_weighted(self, band, sigma):
         """Add G^T diag(sigma) G to an upper band matrix in place."""
-        width = self.cols.shape[1]
-        a, b = np.triu_indices(width)
-        rows = BAND + self.cols[:, a] - self.cols[:, b]
-        values = sigma[:, None] * self.coefs[:, a] * self.coefs[:, b]
-        values[:, a != b] *= np.where(self.cols[:, a] == self.cols[:, b], 0.0, 1.0)[:, a != b]
-        flat = rows * self.size + self.cols[:, b]
-        band += np.bincount(flat.ravel(), values.ravel(),
-                            minlength=band.size).reshape(band.shape)
+        if getattr(self, '_pattern', None) is None:
+            # The columns never change: where each product lands, once.
+            a, b = np.triu_indices(self.cols.shape[1])
+            repeat = (self.cols[:, a] == self.cols[:, b]) & (a != b)[None, :]
+            flat = (BAND + self.cols[:, a] - self.cols[:, b]) * self.size + self.cols[:, b]
+            self._pattern = (a, b, ~repeat, flat.ravel())
+        a, b, once, flat = self._pattern
+        values = self._products(a, b, once) * sigma[:, None]
+        band += np.bincount(flat, values.ravel(), minlength=band.size).reshape(band.shape)
+
+    def _products(self, a, b, once):
+        """Return the coefficient products G_ra G_rb of each row (a repeated column once)."""
+        return self.coefs[:, a] * self.coefs[:, b] * once
 
 
 @functools.lru_cache(maxsize=64)
@@ -62,19 +67,35 @@ def _polygon_rows(breaks, fixed):
     fixed points only are constant (rest, or the end postures) and dropped.
     """
     count = len(breaks) - 1 + 5
-    out = []
-    for matrix in (np.eye(count), velocity_matrix(breaks, 1.0)):
-        free = matrix[:, fixed:count - fixed]
-        keep = np.any(free != 0.0, axis=1)
-        free, matrix = free[keep], matrix[keep]
-        first = np.minimum(np.argmax(free != 0.0, axis=1), max(free.shape[1] - WIDTH, 0))
-        cols = np.minimum(first[:, None] + np.arange(WIDTH), free.shape[1] - 1)
-        coefs = np.take_along_axis(free, cols, axis=1)
-        coefs[:, 1:] *= cols[:, 1:] != cols[:, :-1]
-        ends = np.column_stack((matrix[:, :fixed].sum(axis=1),
-                                matrix[:, count - fixed:].sum(axis=1)))
-        out.append((cols, coefs, ends))
-    return out
+    scale = velocity_scale(breaks, 1.0)
+    i = np.arange(count)
+    j = np.arange(count - 1)
+    # (row, column, value) of P itself and of V_j = s_j (P_{j+1} - P_j).
+    return [_local_rows(count, fixed, i, i, np.ones(count)),
+            _local_rows(count, fixed, np.concatenate((j, j)), np.concatenate((j, j + 1)),
+                        np.concatenate((-scale, scale)))]
+
+
+def _local_rows(count, fixed, row, col, value):
+    """Return cols, coefs (R, 6) and ends (R, 2) of the sparse rows given by their entries."""
+    free = count - 2 * fixed
+    local = col - fixed
+    inside = (local >= 0) & (local < free) & (value != 0.0)
+    keep = np.unique(row[inside])
+    index = np.full(row.max() + 1, -1)
+    index[keep] = np.arange(keep.size)
+    first = np.full(keep.size, free)
+    np.minimum.at(first, index[row[inside]], local[inside])
+    first = np.minimum(first, max(free - WIDTH, 0))
+    cols = np.minimum(first[:, None] + np.arange(WIDTH), free - 1)
+    coefs = np.zeros((keep.size, WIDTH))
+    r = index[row[inside]]
+    coefs[r, local[inside] - first[r]] = value[inside]
+    ends = np.zeros((keep.size, 2))
+    mine = index[row] >= 0
+    for side, where in enumerate((col < fixed, col >= count - fixed)):
+        np.add.at(ends[:, side], index[row[where & mine]], value[where & mine])
+    return cols, coefs, ends
 
 
 class LinearLimits(_Rows):
@@ -116,6 +137,11 @@ class LinearLimits(_Rows):
     def slack(self, x):
         """Return b - G x."""
         return self.bounds - np.sum(self.coefs * x[self.cols], axis=1)
+
+    def _products(self, a, b, once):
+        if getattr(self, '_fixed_products', None) is None:
+            self._fixed_products = super()._products(a, b, once)    # linear rows: constant
+        return self._fixed_products
 
 
 class CorridorLimits(_Rows):

@@ -189,6 +189,10 @@ class QuinticPath:
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
         return velocity_matrix(self.breaks, self.tf)
 
+    def velocity_scale(self):
+        """Return s with V_i = s_i (P_{i+1} - P_i) per joint, (N + 4,), 1/s."""
+        return velocity_scale(self.breaks, self.tf)
+
 
 def knots(breaks, duration=1.0):
     """Return the clamped knot vector on [0, duration]."""
@@ -220,17 +224,22 @@ def refinement(breaks, parts):
     return out
 
 
-def velocity_matrix(breaks, duration):
+def velocity_scale(breaks, duration):
     """
-    Return D with the velocity spline's control points V = D P, (N + 4, N + 5), 1/s.
+    Return s with the velocity spline's control points V_i = s_i (P_{i+1} - P_i), 1/s.
 
-    V_i = 5 (P_{i+1} - P_i) / (t_{i+6} - t_{i+1}) for the clamped knots.
+    s_i = 5 / (t_{i+6} - t_{i+1}) for the clamped knots.
     """
     t = knots(breaks, duration)
-    count = len(breaks) - 1 + DEGREE
-    i = np.arange(count - 1)
-    scale = DEGREE / (t[i + DEGREE + 1] - t[i + 1])
-    d = np.zeros((count - 1, count))
+    i = np.arange(len(breaks) - 1 + DEGREE - 1)
+    return DEGREE / (t[i + DEGREE + 1] - t[i + 1])
+
+
+def velocity_matrix(breaks, duration):
+    """Return D with the velocity spline's control points V = D P, (N + 4, N + 5), 1/s."""
+    scale = velocity_scale(breaks, duration)
+    i = np.arange(scale.size)
+    d = np.zeros((scale.size, scale.size + 1))
     d[i, i] = -scale
     d[i, i + 1] = scale
     return d
