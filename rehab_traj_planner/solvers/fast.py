@@ -144,19 +144,13 @@ class _Nodes:
         """
         Return the quadrature blocks for control points p, and the crossings.
 
-        Segments with a crossing keep their block at zero weight and gain one
-        block per piece between crossings.
+        A segment with a crossing has one block per piece between crossings in
+        place of its own; all blocks are evaluated together.
         """
         cross = self.crossings(p)
         if cross[0].size == 0:
             return [self.whole], cross
         path = self.path
-        split = np.unique(cross[0])
-        whole = _Blocks.__new__(_Blocks)
-        whole.__dict__.update(self.whole.__dict__)
-        w = self.whole.w.reshape(-1, NODES).copy()
-        w[split] = 0.0
-        whole.w = w.ravel()
         # Pieces [previous crossing or 0, crossing] and [last crossing, 1] per segment.
         seg, x = cross[0], cross[1]                     # sorted by segment, then time
         first = np.concatenate(([True], seg[1:] != seg[:-1]))
@@ -168,7 +162,17 @@ class _Nodes:
         seg, lo, width = seg[keep], lo[keep], (hi - lo)[keep]
         pieces = _Blocks(path, seg, (lo[:, None] + width[:, None] * self.xg).ravel(),
                          ((width * path.h[seg])[:, None] * self.wg).ravel())
-        return [whole, pieces], cross
+        whole = self.whole
+        kept = np.ones(path.segments, dtype=bool)
+        kept[cross[0]] = False
+        nodes = np.repeat(kept, NODES)
+        both = _Blocks.__new__(_Blocks)
+        both.seg = np.concatenate((whole.seg[kept], pieces.seg))
+        both.node_seg = np.concatenate((whole.node_seg[nodes], pieces.node_seg))
+        both.w = np.concatenate((whole.w[nodes], pieces.w))
+        both.basis = [np.concatenate((a[nodes], b)) for a, b in zip(whole.basis, pieces.basis)]
+        both.lift = np.concatenate((whole.lift[nodes], pieces.lift))
+        return [both], cross
 
 
 def _crossing_blocks(path, p, cross, tau_of):
@@ -503,10 +507,8 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
                 if ratio > 1:
                     p = refinement(coarse.path.breaks, ratio) @ p
                 start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
-                if start is None:
-                    start = fine.anchor
-                else:   # the coarse optimum, exactly on the fine knots: a warm start
-                    solver.mu_start = WARM_MU
+                # Not a warm barrier: the coarse optimum can be far from the fine one.
+                start = fine.anchor if start is None else start
         x, value, ok, message = solver.solve(start)
         for k in range(REFINE_PASSES):
             if not ok:

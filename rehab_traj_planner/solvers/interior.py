@@ -119,7 +119,7 @@ class Solver:
         lim = self.limits
         m = len(lim)
         scale = max(terms[0], 1e-300) / m
-        mu_final = 1e-10 * scale
+        mu_final = self.tol * scale     # the barrier's share of J at the end: tol
         mu = max(self.mu_start * scale, mu_final)
         s = lim.slack(x)
         lam = mu / s

@@ -175,15 +175,16 @@ class QuinticPath:
         """Return q, qd, qdd (orders of them) at times t, by Horner's rule per segment."""
         seg, x = self.locate(np.atleast_1d(t))
         coefs = self.polynomials(p, orders) if polynomials is None else polynomials
+        # All orders at once: (N, 6 powers, orders x 2), the higher powers zero-padded.
+        packed = np.zeros((self.segments, WIDTH, 2 * orders))
+        for m, c in enumerate(coefs[:orders]):
+            packed[:, :c.shape[1], 2 * m:2 * m + 2] = c
+        c = packed[seg]
         x = x[:, None]
-        out = []
-        for c in coefs[:orders]:
-            c = c[seg]
-            value = c[:, -1]
-            for k in range(c.shape[1] - 2, -1, -1):
-                value = value * x + c[:, k]
-            out.append(value)
-        return tuple(out)
+        value = c[:, -1]
+        for k in range(WIDTH - 2, -1, -1):
+            value = value * x + c[:, k]
+        return tuple(value[:, 2 * m:2 * m + 2] for m in range(orders))
 
     def velocity_rows(self):
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
