@@ -251,7 +251,7 @@ class TorqueCost:
         cost = float(np.vdot(wtau, tau))
         lift = blk.lift
         dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
-        gz = 2.0 * np.einsum('nij,ni->nj', dz, wtau)                  # dJ/dz per node
+        gz = 2.0 * (wtau[:, None, :] @ dz)[:, 0]                      # dJ/dz per node
         local = (np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2)
                  @ gz.reshape(-1, NODES * 6, 1))[:, :, 0]
         gnz = 2.0 * blk.w[:, None, None] * (np.swapaxes(dz, 1, 2) @ dz)

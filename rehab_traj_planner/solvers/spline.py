@@ -154,7 +154,8 @@ class QuinticPath:
     def values(self, p, seg, basis):
         """Return q and its time derivatives at samples: list of (n, 2)."""
         loc = self.local_points(p, seg)
-        return [np.einsum('na,naj->nj', b, loc) for b in basis]
+        stacked = np.stack(basis, axis=1) if len(basis) > 1 else basis[0][:, None]
+        return list(np.swapaxes(stacked @ loc, 0, 1))      # (orders, n, 2)
 
     def polynomials(self, p, orders=3):
         """
