@@ -520,10 +520,10 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     except DeadlineReached:
         x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
     p = fine.path.full(x)
-    polynomials = fine.path.polynomials(p)
+    packed = fine.path.packed(p)
 
     def evaluate(t):
-        return fine.path.evaluate(p, np.asarray(t, dtype=float), polynomials=polynomials)
+        return fine.path.evaluate(p, np.asarray(t, dtype=float), packed=packed)
 
     return JointSolution(evaluate=evaluate, cost=value, iterations=solver.iterations,
                          converged=bool(ok and np.isfinite(value)), message=message,

@@ -172,15 +172,17 @@ class QuinticPath:
             out.append(c)
         return out
 
-    def evaluate(self, p, t, orders=3, polynomials=None):
-        """Return q, qd, qdd (orders of them) at times t, by Horner's rule per segment."""
+    def packed(self, p, orders=3):
+        """Return the polynomials of all orders side by side: (N, 6 powers, orders x 2)."""
+        out = np.zeros((self.segments, WIDTH, 2 * orders))
+        for m, c in enumerate(self.polynomials(p, orders)):
+            out[:, :c.shape[1], 2 * m:2 * m + 2] = c          # the higher powers zero
+        return out
+
+    def evaluate(self, p, t, orders=3, packed=None):
+        """Return q, qd, qdd (orders of them) at times t, by one Horner pass per segment."""
         seg, x = self.locate(np.atleast_1d(t))
-        coefs = self.polynomials(p, orders) if polynomials is None else polynomials
-        # All orders at once: (N, 6 powers, orders x 2), the higher powers zero-padded.
-        packed = np.zeros((self.segments, WIDTH, 2 * orders))
-        for m, c in enumerate(coefs[:orders]):
-            packed[:, :c.shape[1], 2 * m:2 * m + 2] = c
-        c = packed[seg]
+        c = (self.packed(p, orders) if packed is None else packed)[seg]
         x = x[:, None]
         value = c[:, -1]
         for k in range(WIDTH - 2, -1, -1):
