@@ -188,3 +188,23 @@ def test_plan_reach_refuses_for_speed_only_when_no_path_can_do_it():
     assert np.abs(plan.evaluate(np.linspace(0.0, 2.0, 2001))[1]).max() <= 1.0 + 1e-9
     with pytest.raises(PlanningError, match='speed limit'):
         plan_reach(POSTURES['S1'], POSTURES['T3'], 1.8, patient=slow)
+
+
+@pytest.mark.parametrize('fixed', [2, 3])
+def test_limit_rows_are_the_control_polygons_of_the_path_and_its_velocity(fixed):
+    """The sparse rows give scipy's B-spline coefficients of q and of dq/dt (unit duration)."""
+    from rehab_traj_planner.solvers.limits import _polygon_rows
+    from rehab_traj_planner.solvers.spline import knots, split, uniform
+    from scipy.interpolate import BSpline
+    breaks = split(uniform(7), {0, 3, 6}, 4)          # locally refined, non-uniform knots
+    count = len(breaks) - 1 + 5
+    p = np.random.default_rng(3).normal(size=count)
+    p[:fixed], p[count - fixed:] = 0.3, -1.2           # the start and goal postures, fixed
+    velocity_points = BSpline(knots(breaks), p, 5).derivative().c[:count - 1]
+    position, velocity = _polygon_rows(breaks, fixed)
+    free = p[fixed:count - fixed]
+    # Rows touching a free control point: P_i itself, V_i = s_i (P_{i+1} - P_i).
+    for (cols, coefs, ends), expected in ((position, p[fixed:count - fixed]),
+                                          (velocity, velocity_points[fixed - 1:count - fixed])):
+        rows = np.sum(coefs * free[cols], axis=1) + ends @ np.array([0.3, -1.2])
+        np.testing.assert_allclose(rows, expected, rtol=1e-12, atol=1e-12)
