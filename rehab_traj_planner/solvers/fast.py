@@ -144,19 +144,13 @@ class _Nodes:
         """
         Return the quadrature blocks for control points p, and the crossings.
 
-        Segments with a crossing keep their block at zero weight and gain one
-        block per piece between crossings.
+        A segment with a crossing has one block per piece between crossings in
+        place of its own; all blocks are evaluated together.
         """
         cross = self.crossings(p)
         if cross[0].size == 0:
             return [self.whole], cross
         path = self.path
-        split = np.unique(cross[0])
-        whole = _Blocks.__new__(_Blocks)
-        whole.__dict__.update(self.whole.__dict__)
-        w = self.whole.w.reshape(-1, NODES).copy()
-        w[split] = 0.0
-        whole.w = w.ravel()
         # Pieces [previous crossing or 0, crossing] and [last crossing, 1] per segment.
         seg, x = cross[0], cross[1]                     # sorted by segment, then time
         first = np.concatenate(([True], seg[1:] != seg[:-1]))
@@ -168,7 +162,17 @@ class _Nodes:
         seg, lo, width = seg[keep], lo[keep], (hi - lo)[keep]
         pieces = _Blocks(path, seg, (lo[:, None] + width[:, None] * self.xg).ravel(),
                          ((width * path.h[seg])[:, None] * self.wg).ravel())
-        return [whole, pieces], cross
+        whole = self.whole
+        kept = np.ones(path.segments, dtype=bool)
+        kept[cross[0]] = False
+        nodes = np.repeat(kept, NODES)
+        both = _Blocks.__new__(_Blocks)
+        both.seg = np.concatenate((whole.seg[kept], pieces.seg))
+        both.node_seg = np.concatenate((whole.node_seg[nodes], pieces.node_seg))
+        both.w = np.concatenate((whole.w[nodes], pieces.w))
+        both.basis = [np.concatenate((a[nodes], b)) for a, b in zip(whole.basis, pieces.basis)]
+        both.lift = np.concatenate((whole.lift[nodes], pieces.lift))
+        return [both], cross
 
 
 def _crossing_blocks(path, p, cross, tau_of):
@@ -239,14 +243,15 @@ class TorqueCost:
     def _block(self, blk, p, order):
         """Return J, local gradients, Hessian blocks and z-space Gauss-Newton of one block set."""
         q, qd, qdd = self.path.values(p, blk.node_seg, blk.basis)
+        if order == 0:
+            tau = self._torque(q, qd, qdd)
+            return (float(np.vdot(blk.w[:, None] * tau, tau)),)
         tau, dq, dqd, mass = inverse_dynamics_partials(self.arm, q, qd, qdd, self.muscles)
         wtau = blk.w[:, None] * tau
         cost = float(np.vdot(wtau, tau))
-        if order == 0:
-            return (cost,)
         lift = blk.lift
         dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
-        gz = 2.0 * np.einsum('nij,ni->nj', dz, wtau)                  # dJ/dz per node
+        gz = 2.0 * (wtau[:, None, :] @ dz)[:, 0]                      # dJ/dz per node
         local = (np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2)
                  @ gz.reshape(-1, NODES * 6, 1))[:, :, 0]
         gnz = 2.0 * blk.w[:, None, None] * (np.swapaxes(dz, 1, 2) @ dz)
@@ -275,7 +280,7 @@ def _cruise_guess(path):
 
 def _cruise_steps(path):
     """Return P_{i+1} - P_i per unit velocity control point, 0 where V_i is fixed at rest."""
-    d = np.diag(path.velocity_rows(), 1)
+    d = path.velocity_scale()
     free = np.zeros(d.size, dtype=bool)
     free[path.fixed - 1:path.count - path.fixed] = True
     return np.where(free, 1.0 / d, 0.0)
@@ -516,6 +521,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
                 if ratio > 1:
                     p = refinement(coarse.path.breaks, ratio) @ p
                 start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
+                # Not a warm barrier: the coarse optimum can be far from the fine one.
                 start = fine.anchor if start is None else start
         x, value, ok, message = solver.solve(start)
         for k in range(REFINE_PASSES):
@@ -528,10 +534,10 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     except DeadlineReached:
         x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
     p = fine.path.full(x)
-    polynomials = fine.path.polynomials(p)
+    packed = fine.path.packed(p)
 
     def evaluate(t):
-        return fine.path.evaluate(p, np.asarray(t, dtype=float), polynomials=polynomials)
+        return fine.path.evaluate(p, np.asarray(t, dtype=float), packed=packed)
 
     return JointSolution(evaluate=evaluate, cost=value, iterations=solver.iterations,
                          converged=bool(ok and np.isfinite(value)), message=message,

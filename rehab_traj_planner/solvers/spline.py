@@ -154,7 +154,8 @@ class QuinticPath:
     def values(self, p, seg, basis):
         """Return q and its time derivatives at samples: list of (n, 2)."""
         loc = self.local_points(p, seg)
-        return [np.einsum('na,naj->nj', b, loc) for b in basis]
+        stacked = np.stack(basis, axis=1) if len(basis) > 1 else basis[0][:, None]
+        return list(np.swapaxes(stacked @ loc, 0, 1))      # (orders, n, 2)
 
     def polynomials(self, p, orders=3):
         """
@@ -171,23 +172,30 @@ class QuinticPath:
             out.append(c)
         return out
 
-    def evaluate(self, p, t, orders=3, polynomials=None):
-        """Return q, qd, qdd (orders of them) at times t, by Horner's rule per segment."""
+    def packed(self, p, orders=3):
+        """Return the polynomials of all orders side by side: (N, 6 powers, orders x 2)."""
+        out = np.zeros((self.segments, WIDTH, 2 * orders))
+        for m, c in enumerate(self.polynomials(p, orders)):
+            out[:, :c.shape[1], 2 * m:2 * m + 2] = c          # the higher powers zero
+        return out
+
+    def evaluate(self, p, t, orders=3, packed=None):
+        """Return q, qd, qdd (orders of them) at times t, by one Horner pass per segment."""
         seg, x = self.locate(np.atleast_1d(t))
-        coefs = self.polynomials(p, orders) if polynomials is None else polynomials
+        c = (self.packed(p, orders) if packed is None else packed)[seg]
         x = x[:, None]
-        out = []
-        for c in coefs[:orders]:
-            c = c[seg]
-            value = c[:, -1]
-            for k in range(c.shape[1] - 2, -1, -1):
-                value = value * x + c[:, k]
-            out.append(value)
-        return tuple(out)
+        value = c[:, -1]
+        for k in range(WIDTH - 2, -1, -1):
+            value = value * x + c[:, k]
+        return tuple(value[:, 2 * m:2 * m + 2] for m in range(orders))
 
     def velocity_rows(self):
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
         return velocity_matrix(self.breaks, self.tf)
+
+    def velocity_scale(self):
+        """Return s with V_i = s_i (P_{i+1} - P_i) per joint, (N + 4,), 1/s."""
+        return velocity_scale(self.breaks, self.tf)
 
 
 def knots(breaks, duration=1.0):
@@ -220,17 +228,22 @@ def refinement(breaks, parts):
     return out
 
 
-def velocity_matrix(breaks, duration):
+def velocity_scale(breaks, duration):
     """
-    Return D with the velocity spline's control points V = D P, (N + 4, N + 5), 1/s.
+    Return s with the velocity spline's control points V_i = s_i (P_{i+1} - P_i), 1/s.
 
-    V_i = 5 (P_{i+1} - P_i) / (t_{i+6} - t_{i+1}) for the clamped knots.
+    s_i = 5 / (t_{i+6} - t_{i+1}) for the clamped knots.
     """
     t = knots(breaks, duration)
-    count = len(breaks) - 1 + DEGREE
-    i = np.arange(count - 1)
-    scale = DEGREE / (t[i + DEGREE + 1] - t[i + 1])
-    d = np.zeros((count - 1, count))
+    i = np.arange(len(breaks) - 1 + DEGREE - 1)
+    return DEGREE / (t[i + DEGREE + 1] - t[i + 1])
+
+
+def velocity_matrix(breaks, duration):
+    """Return D with the velocity spline's control points V = D P, (N + 4, N + 5), 1/s."""
+    scale = velocity_scale(breaks, duration)
+    i = np.arange(scale.size)
+    d = np.zeros((scale.size, scale.size + 1))
     d[i, i] = -scale
     d[i, i + 1] = scale
     return d
