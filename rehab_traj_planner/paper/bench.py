@@ -174,8 +174,10 @@ def run_sweep(seed, count):
         gap = math.nan
         if plan is not None:
             problem = reach_problem(patient, start, goal, duration)
-            fine = solve_fast(problem, segments=2 * default_segments(problem),
-                              initial=plan)
+            segments = 2 * default_segments(problem)
+            fine = solve_fast(problem, segments=segments, initial=plan)
+            if not fine.converged:   # the warm start can stall on a bound: solve afresh
+                fine = solve_fast(problem, segments=segments)
             gap = abs(plan.cost - fine.cost) / fine.cost if fine.converged else math.inf
         # Refusing is right only if no path can do it: faster than the time-optimal bound.
         infeasible = duration <= fastest * (1.0 + 1e-6)
