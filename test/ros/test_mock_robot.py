@@ -238,6 +238,10 @@ def test_planner_and_mock_robot_as_separate_processes(tmp_path):
         trial = diagnostic_values(client.last('trial_status'))
         assert trial['patient'] == 'flexor_tightness'
         assert float(trial['settled_hand_error']) < 0.001
+        # The planner takes the report on its own input thread: wait for its log line
+        # before stopping it, rather than racing the shutdown.
+        planner_log = tmp_path / 'planner.log'
+        assert wait_until(lambda: 'trial 1 of this reach' in planner_log.read_text(), 20.0)
     finally:
         ros.close()
         outputs = {}
