@@ -322,7 +322,7 @@ def test_stop_holds_the_current_posture_mid_trajectory(session):
     loop.place('S1')
     assert loop.client.stop_client.wait_for_service(timeout_sec=10.0)
     reports = loop.client.count('reports')
-    response = loop.client.plan(loop.hand('S1'), loop.hand('T3'), duration=1.5)
+    response = loop.client.plan(loop.hand('S1'), loop.hand('T3'), duration=4.0)   # time to stop it
     assert len(response.plan.poses) > 0
     assert wait_until(lambda: loop.robot.sim.busy, 5.0)
     start = loop.robot.sim.time
