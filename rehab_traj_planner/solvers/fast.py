@@ -398,11 +398,13 @@ class _Attempt:
         if problem.hand_corridor > 0.0:
             sets.append(CorridorLimits(path))
         self.limits = Limits(sets)
-        candidates = [_joint_guess(path), _cruise_guess(path)]
+        # Tried in order and made only when needed: the last one is a whole solve.
+        makers = [_joint_guess, _cruise_guess]
         if problem.hand_corridor > 0.0:
-            candidates = [_hand_guess(path)] + candidates + [_uncorridored_guess(path)]
+            makers = [_hand_guess] + makers + [_uncorridored_guess]
         self.anchor = None
-        for guess in candidates:
+        for make in makers:
+            guess = make(path)
             if guess is not None:
                 for share in (None, 0.05, 0.01, 0.0):
                     x = guess if share is None else _off_the_faces(path, guess, share)
