@@ -331,6 +331,13 @@ def patient_parameter_descriptors(read_only=()):
     return out
 
 
+def declare_node_parameters(node, table):
+    """Declare a node's own parameters: name -> (default, kind, description, min, max, ro)."""
+    for name, (default, kind, description, low, high, read_only) in table.items():
+        node.declare_parameter(name, default, parameter_descriptor(
+            description, kind, low, high, read_only))
+
+
 def declare_patient_parameters(node, read_only=()):
     """Declare every patient parameter on a node, with its descriptor (``read_only`` names)."""
     for name, default, descriptor in patient_parameter_descriptors(read_only):

@@ -41,8 +41,8 @@ from rehab_traj_planner.model.muscles import MUSCLE_NAMES
 from rehab_traj_planner.model.patient import write_parameter_file
 from rehab_traj_planner.model.postures import default_duration
 from rehab_traj_planner.planning import plan_reach, PlanningError
-from rehab_traj_planner.ros.conversions import (diagnostic_array, joint_state_arrays,
-                                                parameter_descriptor, parameter_values,
+from rehab_traj_planner.ros.conversions import (declare_node_parameters, diagnostic_array,
+                                                joint_state_arrays, parameter_values,
                                                 plan_to_joint_trajectory, stamp_nanoseconds)
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -114,10 +114,7 @@ class HoldIdentifier:
         self._node = node
         self._publish = publish
         try:
-            for name, (default, kind, description, low, high, read_only) in \
-                    IDENTIFY_PARAMETERS.items():
-                node.declare_parameter(name, default, parameter_descriptor(
-                    description, kind, low, high, read_only))
+            declare_node_parameters(node, IDENTIFY_PARAMETERS)
         except ParameterException as err:
             raise ValueError(str(err)) from None
         self._states = collections.deque(maxlen=200000)   # (stamp ns, JointState)

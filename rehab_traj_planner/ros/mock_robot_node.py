@@ -59,7 +59,7 @@ from rehab_traj_planner.assist.simulation import ArmSimulation, HOLD_BLOCK, Impe
 from rehab_traj_planner.model.patient import patient_from_parameters, read_parameter_file
 from rehab_traj_planner.planning import check_envelope, PlanningError
 from rehab_traj_planner.ros.conversions import (
-    diagnostic_array, float_array, joint_trajectory_to_arrays, parameter_descriptor,
+    declare_node_parameters, diagnostic_array, float_array, joint_trajectory_to_arrays,
     parameter_values, patient_parameter_descriptors, patient_parameter_values,
     trial_report_to_msg, validate_trajectory_msg)
 from rehab_traj_planner.ros.harness import run_node
@@ -114,10 +114,7 @@ class MockRobotNode(Node):
     def __init__(self, **kwargs):
         """Create the node; kwargs go to rclpy.node.Node. Raises ValueError on a bad profile."""
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, kind, description, low, high, read_only) in \
-                NODE_PARAMETERS.items():
-            self.declare_parameter(name, default, parameter_descriptor(
-                description, kind, low, high, read_only))
+        declare_node_parameters(self, NODE_PARAMETERS)
         from_file = {}
         patient_file = self.get_parameter('patient_file').value
         if patient_file:

@@ -103,8 +103,8 @@ from rehab_traj_planner.model.patient import PARAMETER_SPECS, patient_from_param
 from rehab_traj_planner.model.postures import default_duration
 from rehab_traj_planner.planning import check_envelope, plan_reach, PlanningError
 from rehab_traj_planner.ros.conversions import (
-    declare_patient_parameters, diagnostic_array, hand_path_to_path, joint_state_arrays,
-    joint_trajectory_to_arrays, MessageCache, parameter_descriptor, parameter_values,
+    declare_node_parameters, declare_patient_parameters, diagnostic_array, hand_path_to_path,
+    joint_state_arrays, joint_trajectory_to_arrays, MessageCache, parameter_values,
     patient_parameter_values, plan_to_joint_trajectory, stamp_nanoseconds,
     tracking_error_from_msg, tracking_set_point_from_msg, validate_trajectory_msg)
 from rehab_traj_planner.ros.harness import run_node
@@ -191,10 +191,7 @@ class _Planner:
     def _declare(self):
         """Declare the node and patient parameters; lock the safety limits if asked."""
         try:
-            for name, (default, kind, description, low, high, read_only) in \
-                    NODE_PARAMETERS.items():
-                self.declare_parameter(name, default, parameter_descriptor(
-                    description, kind, low, high, read_only))
+            declare_node_parameters(self, NODE_PARAMETERS)
             self.locked_limits = tuple(
                 name for name in SAFETY_LIMITS if name in PARAMETER_SPECS
             ) if self.get_parameter('lock_safety_limits').value else ()
