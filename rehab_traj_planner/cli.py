@@ -118,7 +118,7 @@ def _reproduce_command(args):
     reproduce(args.out, quick=args.quick)
 
 
-# The ROS commands parse their own options (ros_cli): name -> (function, help).
+# The ROS commands parse their own options (ros/cli.py): name -> (function, help).
 ROS_COMMANDS = {'serve': ('serve', 'run the ROS 2 planner node'),
                 'mock-robot': ('mock_robot', 'run the ROS 2 mock robot node'),
                 'demo': ('demo', 'plan and execute the paper reaches over ROS 2')}

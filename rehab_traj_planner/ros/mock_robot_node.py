@@ -29,7 +29,7 @@ It closes the loop for tests and the demo without hardware:
   positions = planned - measured position, velocities = planned - measured
   velocity, accelerations = the planned positions, which tell the planner
   which reach the report is of, effort = feedforward applied, at the
-  trajectory's sample times; ros_conversions.tracking_report_to_msg) and a
+  trajectory's sample times; conversions.tracking_report_to_msg) and a
   status on ``/diagnostics``;
 * service ``~/reset`` (std_srvs/srv/Trigger) puts the arm at rest at
   ``initial_position`` (the simulation's reset; set that parameter first);

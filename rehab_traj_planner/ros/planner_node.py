@@ -18,7 +18,7 @@ Interfaces (relative names resolve in the node's namespace):
   published but part of its required torque is unmet (beyond the patient's
   capacity and the robot's share, key ``unmet_torque``); or ERROR with the
   reason. Every trajectory passes joint_trajectory_controller's acceptance
-  rules (ros_conversions.validate_trajectory_msg) before it is published.
+  rules (conversions.validate_trajectory_msg) before it is published.
 * ``joint_states`` (sensor_msgs/JointState) in; ``tracking_error``
   (trajectory_msgs/JointTrajectory, the mock robot's trial report) in, for
   the trial-to-trial adaptation of the assistance. A report names its reach
