@@ -9,7 +9,8 @@ import numpy as np
 from rehab_traj_planner.metrics import detour_report, joint_overshoot, trajectory_metrics
 from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import (forward_kinematics, hand_speed,
-                                                 inverse_kinematics, UnreachableError)
+                                                 inverse_kinematics, line_offset,
+                                                 UnreachableError)
 from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.solvers.fast import InfeasibleError, solve_fast
 from rehab_traj_planner.solvers.gradient import solve_gradient
@@ -99,13 +100,6 @@ def _posture(value, name):
     if q.shape != (2,) or not np.all(np.isfinite(q)):
         raise ValueError(f'{name} must be two finite joint angles in rad, got {value!r}')
     return q
-
-
-def line_offset(arm, start, goal, q):
-    """Return the signed distance (m) of the hand at postures q from the start-goal line."""
-    ends = forward_kinematics(arm, np.stack((start, goal)))
-    along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
-    return (forward_kinematics(arm, q) - ends[0]) @ np.array([-along[1], along[0]])
 
 
 def _corridor_passable(arm, start, goal, radius, lower, upper):

@@ -110,6 +110,19 @@ def hand_speed(arm, q, qd):
     return np.linalg.norm(hand_velocity(arm, q, qd), axis=-1)
 
 
+def start_goal_line(arm, start, goal):
+    """Return the hand at ``start`` (m) and the unit normal of the straight line to ``goal``."""
+    ends = forward_kinematics(arm, np.stack((start, goal)))
+    along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+    return ends[0], np.array([-along[1], along[0]])
+
+
+def line_offset(arm, start, goal, q):
+    """Return the signed distance (m) of the hand at postures q from the start-goal line."""
+    origin, normal = start_goal_line(arm, start, goal)
+    return (forward_kinematics(arm, q) - origin) @ normal
+
+
 def joint_motion_from_hand(arm, hand, hand_vel, hand_acc):
     """Joint angles, rates and accelerations of a hand motion (IK and eq. 23)."""
     q = inverse_kinematics(arm, hand)

@@ -10,7 +10,7 @@ nonlinear row at check times, linearised at each step.
 import functools
 
 import numpy as np
-from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian
+from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian, start_goal_line
 from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_scale, WIDTH
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
@@ -155,10 +155,7 @@ class CorridorLimits(_Rows):
         problem = path.problem
         self.path, self.size = path, 2 * path.free
         self.radius = problem.hand_corridor
-        hand = forward_kinematics(problem.arm, np.stack((problem.start, problem.goal)))
-        along = hand[1] - hand[0]
-        self.origin = hand[0]
-        self.normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+        self.origin, self.normal = start_goal_line(problem.arm, problem.start, problem.goal)
         n = path.segments
         x = (np.arange(CORRIDOR_CHECKS) + 0.5) / CORRIDOR_CHECKS
         self.seg = np.repeat(np.arange(n), CORRIDOR_CHECKS)
