@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from lifecycle_msgs.msg import State, Transition
@@ -28,6 +29,21 @@ class Manager:
 
     def state(self):
         return self.client.call(self.get, GetState.Request(), 10.0).current_state.id
+
+    def first_state(self, timeout=30.0):
+        """
+        Return the state once the node answers at all (get_state is idempotent).
+
+        Right after discovery a first request can be lost before the reply path is
+        matched, so it is asked again, in short calls, until one is answered.
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                return self.client.call(self.get, GetState.Request(), 2.0).current_state.id
+            except TimeoutError:
+                if time.monotonic() > deadline:
+                    raise
 
     def transition(self, transition_id):
         request = ChangeState.Request()
@@ -120,7 +136,7 @@ def test_serve_managed_runs_the_lifecycle_node(tmp_path):
         client = ros.spin(PlannerClient(ros.context, namespace=''))
         manager = Manager(client)
         assert manager.get.wait_for_service(timeout_sec=30.0)
-        assert manager.state() == State.PRIMARY_STATE_UNCONFIGURED
+        assert manager.first_state() == State.PRIMARY_STATE_UNCONFIGURED
         assert manager.transition(Transition.TRANSITION_CONFIGURE)
         assert manager.transition(Transition.TRANSITION_ACTIVATE)
         assert client.plan_client.wait_for_service(timeout_sec=10.0)
