@@ -26,7 +26,7 @@ from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, Linea
 from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
     minimum_jerk_profile, TIME_LIMIT_MESSAGE
 from rehab_traj_planner.solvers.spline import BAND, gauss, greville, interpolate, LOCAL, \
-    QuinticPath, refinement, split, uniform, WIDTH
+    QuinticPath, refinement, split, uniform, WIDTH, windows
 
 SEGMENT_TIME = 0.05       # s between knots
 MIN_SEGMENTS = 16
@@ -91,6 +91,14 @@ class _Blocks:
         self.w = w                                                # (b * NODES,)
         self.basis = path.basis(self.node_seg, x, 3) if basis is None else basis
         self.lift = _lift(self.basis)
+        self.stacked = None    # set on the whole path: values by segment windows
+
+    def values(self, path, p):
+        """Return q, qd, qdd at the nodes."""
+        if self.stacked is not None:
+            z = path.values_everywhere(p, self.stacked, 3)
+            return z[:, 0], z[:, 1], z[:, 2]
+        return path.values(p, self.node_seg, self.basis)
 
 
 class _Nodes:
@@ -103,13 +111,12 @@ class _Nodes:
         seg = np.arange(n)
         self.whole = _Blocks(path, seg, None, (path.h[:, None] * self.wg).ravel(),
                              path.basis_everywhere(tuple(self.xg)))
-        muscles = path.problem.muscles
+        self.whole.stacked = np.stack(self.whole.basis, axis=1).reshape(n, NODES * 3, WIDTH)
         self.active = path.problem.muscles_active
         if self.active:
-            self.rows = muscles.crossing_coefficients()          # (k, 3)
-            xs = tuple(np.linspace(0.0, 1.0, CROSSING_SAMPLES))
-            self.sample_seg = np.repeat(seg, CROSSING_SAMPLES)
-            self.sample_basis = path.basis_everywhere(xs, 1)[0]
+            self.rows = path.problem.muscles.crossing_coefficients()          # (k, 3)
+            xs = np.linspace(0.0, 1.0, CROSSING_SAMPLES)
+            self.sample_powers = xs[:, None] ** np.arange(WIDTH)               # (9, 6)
 
     def crossings(self, p):
         """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
@@ -117,25 +124,29 @@ class _Nodes:
         if not self.active:
             return empty
         path = self.path
-        q = path.values(p, self.sample_seg, [self.sample_basis])[0]
-        g = (q @ self.rows[:, :2].T + self.rows[:, 2]).reshape(path.segments, CROSSING_SAMPLES,
-                                                               -1)
-        seg, i, muscle = np.nonzero(np.sign(g[:, :-1]) * np.sign(g[:, 1:]) < 0.0)
+        # l - l0 is a spline too, with control values g; by the convex hull a segment
+        # can cross only where its six values change sign.
+        g = np.swapaxes(windows(p @ self.rows[:, :2].T + self.rows[:, 2]), 1, 2)   # (N, k, 6)
+        seg, muscle = np.nonzero((g.min(axis=2) < 0.0) & (g.max(axis=2) > 0.0))
         if seg.size == 0:
             return empty
-        # l(x) - l0 on a segment is a quintic in x; Newton inside its bracket.
-        loc = path.local_points(p, seg)                           # (s, 6, 2)
-        lever = self.rows[muscle, :2]
-        coef = np.einsum('sap,sa->sp', path.coef[seg], np.einsum('saj,sj->sa', loc, lever))
-        coef[:, 0] += self.rows[muscle, 2]
+        # On a segment, l(x) - l0 is a quintic in x; bracket at samples, Newton inside.
+        coef = np.einsum('sap,sa->sp', path.coef[seg], g[seg, muscle])
+        value = coef @ self.sample_powers.T
+        cand, i = np.nonzero(np.sign(value[:, :-1]) * np.sign(value[:, 1:]) < 0.0)
+        if cand.size == 0:
+            return empty
+        seg, muscle, coef = seg[cand], muscle[cand], coef[cand]
+        ga, gb = value[cand, i], value[cand, i + 1]
         lo = i / (CROSSING_SAMPLES - 1.0)
         hi = (i + 1) / (CROSSING_SAMPLES - 1.0)
-        ga, gb = g[seg, i, muscle], g[seg, i + 1, muscle]
         root = lo - ga * (hi - lo) / (gb - ga)
         powers = np.arange(WIDTH)
+        slope_coef = coef[:, 1:] * powers[1:]
         for _ in range(4):
-            value = np.sum(coef * root[:, None] ** powers, axis=1)
-            slope = np.sum(coef[:, 1:] * powers[1:] * root[:, None] ** powers[:-1], axis=1)
+            xp = root[:, None] ** powers
+            value = np.einsum('sp,sp->s', coef, xp)
+            slope = np.einsum('sp,sp->s', slope_coef, xp[:, :-1])
             root = np.clip(root - value / np.where(slope == 0.0, 1.0, slope), lo, hi)
         order = np.lexsort((root, seg))
         return seg[order], root[order], muscle[order]
@@ -144,12 +155,13 @@ class _Nodes:
         """
         Return the quadrature blocks for control points p, and the crossings.
 
-        A segment with a crossing has one block per piece between crossings in
-        place of its own; all blocks are evaluated together.
+        A segment with a crossing is integrated by one block per piece between
+        crossings; its whole-segment nodes stay, with weight 0.
         """
         cross = self.crossings(p)
+        whole = self.whole
         if cross[0].size == 0:
-            return [self.whole], cross
+            return [(whole, whole.w)], cross
         path = self.path
         # Pieces [previous crossing or 0, crossing] and [last crossing, 1] per segment.
         seg, x = cross[0], cross[1]                     # sorted by segment, then time
@@ -162,37 +174,27 @@ class _Nodes:
         seg, lo, width = seg[keep], lo[keep], (hi - lo)[keep]
         pieces = _Blocks(path, seg, (lo[:, None] + width[:, None] * self.xg).ravel(),
                          ((width * path.h[seg])[:, None] * self.wg).ravel())
-        whole = self.whole
-        kept = np.ones(path.segments, dtype=bool)
-        kept[cross[0]] = False
-        nodes = np.repeat(kept, NODES)
-        both = _Blocks.__new__(_Blocks)
-        both.seg = np.concatenate((whole.seg[kept], pieces.seg))
-        both.node_seg = np.concatenate((whole.node_seg[nodes], pieces.node_seg))
-        both.w = np.concatenate((whole.w[nodes], pieces.w))
-        both.basis = [np.concatenate((a[nodes], b)) for a, b in zip(whole.basis, pieces.basis)]
-        both.lift = np.concatenate((whole.lift[nodes], pieces.lift))
-        return [both], cross
+        w = whole.w.copy()
+        w.reshape(-1, NODES)[cross[0]] = 0.0
+        return [(whole, w), (pieces, pieces.w)], cross
 
 
-def _crossing_blocks(path, p, cross, tau_of):
+def _crossing_blocks(muscles, cross, position_basis, qd, tau):
     """
     Hessian blocks from the moving split points: dJ/dP jumps across each crossing.
 
     At a crossing of muscle m, d tau / dP jumps by k D_m^T (D_m B) with k = dF/dl
     at l0+ (eq. 12), and the crossing time moves by dt_s/dP = -(D_m B) / (dl/dt).
+    ``position_basis``, qd and tau are at the crossings.
     """
-    seg, x, muscle = cross
-    mus = path.problem.muscles
-    basis = path.basis(seg, x, 3)
-    q, qd, qdd = path.values(p, seg, basis)
-    tau = tau_of(q, qd, qdd)
-    lever = mus.jacobian[muscle]                                  # (s, 2)
-    _, kink = passive_force(mus.l0[muscle], mus.l0[muscle], mus.f0[muscle], mus.k_sh)
+    muscle = cross[2]
+    lever = muscles.jacobian[muscle]                              # (s, 2)
+    _, kink = passive_force(muscles.l0[muscle], muscles.l0[muscle], muscles.f0[muscle],
+                            muscles.k_sh)
     dl_dt = np.einsum('si,si->s', lever, qd)
-    dl = (basis[0][:, :, None] * lever[:, None, :]).reshape(seg.size, LOCAL)   # D_m B
+    dl = (position_basis[:, :, None] * lever[:, None, :]).reshape(muscle.size, LOCAL)  # D_m B
     scale = 2.0 * kink * np.einsum('si,si->s', tau, lever) / np.abs(dl_dt)
-    return seg, scale[:, None, None] * dl[:, :, None] * dl[:, None, :]
+    return scale[:, None, None] * dl[:, :, None] * dl[:, None, :]
 
 
 def _project(lift, hz):
@@ -218,49 +220,50 @@ class TorqueCost:
         Return J and, for order 2, the gradient, the exact Hessian and Gauss-Newton (bands).
 
         Gauss-Newton is a callable, evaluated only if the Hessian is not positive definite.
+        All nodes (and the crossings, at weight 0) go through eq. (3) in one batch.
         """
         path = self.path
         p = path.full(x)
         blocks, cross = self.quadrature.blocks(p)
-        parts = [self._block(blk, p, order) for blk in blocks]
-        cost = sum(part[0] for part in parts)
+        values = [blk.values(path, p) for blk, _ in blocks]
+        weights = [w for _, w in blocks]
+        crossings = cross[0].size if order else 0
+        if crossings:
+            cross_basis = path.basis(cross[0], cross[1], 3)
+            values.append(path.values(p, cross[0], cross_basis))
+            weights.append(np.zeros(crossings))
+        q, qd, qdd = (np.concatenate(v) if len(values) > 1 else v[0] for v in zip(*values))
+        w = np.concatenate(weights) if len(weights) > 1 else weights[0]
         if order == 0:
-            return cost, None, None, None
-        seg = np.concatenate([blk.seg for blk in blocks])
-        grad = self.band.vector(seg, np.concatenate([part[1] for part in parts]))[self.free]
-        hseg, hblocks = [seg], [part[2] for part in parts]
-        if cross[0].size:
-            kseg, kblocks = _crossing_blocks(path, p, cross, self._torque)
-            hseg.append(kseg)
-            hblocks.append(kblocks)
+            tau = self.path.problem.torque(q, qd, qdd)
+            return float(np.vdot(w[:, None] * tau, tau)), None, None, None
+        tau, dq, dqd, mass = inverse_dynamics_partials(self.arm, q, qd, qdd, self.muscles)
+        wtau = w[:, None] * tau
+        cost = float(np.vdot(wtau, tau))
+        dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
+        gz = 2.0 * (wtau[:, None, :] @ dz)[:, 0]                      # dJ/dz per node
+        gnz = 2.0 * w[:, None, None] * (np.swapaxes(dz, 1, 2) @ dz)
+        # Second-order term sum_i w tau_i d2 tau_i/dz2 of eq. (3).
+        hz = gnz + 2.0 * inverse_dynamics_curvature(self.arm, q, qd, qdd, wtau, self.muscles)
+        cuts = np.cumsum([wb.size for wb in weights])[:-1]
+        gz, hz, gnz = (np.split(v, cuts) for v in (gz, hz, gnz))
+        lifts = [blk.lift.reshape(-1, NODES * 6, LOCAL) for blk, _ in blocks]
+        local = np.concatenate([(np.swapaxes(lift, 1, 2) @ g.reshape(-1, NODES * 6, 1))[:, :, 0]
+                                for lift, g in zip(lifts, gz)])
+        seg = np.concatenate([blk.seg for blk, _ in blocks])
+        grad = self.band.vector(seg, local)[self.free]
+        hseg = [seg]
+        hblocks = [_project(blk.lift, h) for (blk, _), h in zip(blocks, hz)]
+        if crossings:
+            hseg.append(cross[0])
+            hblocks.append(_crossing_blocks(self.muscles, cross, cross_basis[0],
+                                            qd[-crossings:], tau[-crossings:]))
         hess = self.band.matrix(np.concatenate(hseg), np.concatenate(hblocks))[:, self.free]
 
         def gauss_newton():
-            gn = np.concatenate([_project(blk.lift, part[3]) for blk, part in zip(blocks, parts)])
+            gn = np.concatenate([_project(blk.lift, g) for (blk, _), g in zip(blocks, gnz)])
             return self.band.matrix(seg, gn)[:, self.free]
         return cost, grad, hess, gauss_newton
-
-    def _block(self, blk, p, order):
-        """Return J, local gradients, Hessian blocks and z-space Gauss-Newton of one block set."""
-        q, qd, qdd = self.path.values(p, blk.node_seg, blk.basis)
-        if order == 0:
-            tau = self._torque(q, qd, qdd)
-            return (float(np.vdot(blk.w[:, None] * tau, tau)),)
-        tau, dq, dqd, mass = inverse_dynamics_partials(self.arm, q, qd, qdd, self.muscles)
-        wtau = blk.w[:, None] * tau
-        cost = float(np.vdot(wtau, tau))
-        lift = blk.lift
-        dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
-        gz = 2.0 * (wtau[:, None, :] @ dz)[:, 0]                      # dJ/dz per node
-        local = (np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2)
-                 @ gz.reshape(-1, NODES * 6, 1))[:, :, 0]
-        gnz = 2.0 * blk.w[:, None, None] * (np.swapaxes(dz, 1, 2) @ dz)
-        # Second-order term sum_i w tau_i d2 tau_i/dz2 of eq. (3).
-        hz = gnz + 2.0 * inverse_dynamics_curvature(self.arm, q, qd, qdd, wtau, self.muscles)
-        return cost, local, _project(lift, hz), gnz
-
-    def _torque(self, q, qd, qdd):
-        return self.path.problem.torque(q, qd, qdd)
 
 
 def _joint_guess(path):

@@ -14,6 +14,7 @@ and its velocity between those of the velocity control points.
 import functools
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from numpy.polynomial import legendre
 from scipy.interpolate import BSpline
 from scipy.linalg import solve_banded
@@ -66,15 +67,18 @@ def gauss(n):
     return 0.5 * (x + 1.0), 0.5 * w
 
 
-def _power_rows(x, order):
-    """Return d^order/dx^order of (1, x, ..., x^5) at x: (n, 6)."""
+# FALLING[m, p] = p (p - 1) ... (p - m + 1): d^m/dx^m x^p = FALLING[m, p] x^(p - m).
+FALLING = np.array([[float(np.prod(np.arange(p - m + 1, p + 1))) for p in range(WIDTH)]
+                    for m in range(WIDTH)])
+
+
+def _power_rows(x, orders):
+    """Return d^m/dx^m of (1, x, ..., x^5) at x for m < orders: (n, orders, 6)."""
     x = np.asarray(x, dtype=float)
-    out = np.zeros(x.shape + (WIDTH,))
-    for p in range(order, WIDTH):
-        factor = 1.0
-        for i in range(order):
-            factor *= p - i
-        out[..., p] = factor * x ** (p - order)
+    powers = x[..., None] ** np.arange(WIDTH)
+    out = np.zeros(x.shape + (orders, WIDTH))
+    for m in range(orders):
+        out[..., m, m:] = FALLING[m, m:] * powers[..., :WIDTH - m]
     return out
 
 
@@ -90,8 +94,8 @@ def unit_basis(breaks, x, orders):
     segments = len(breaks) - 1
     seg = np.repeat(np.arange(segments), x.size)
     c = segment_polynomials(breaks)[seg]
-    out = [(c @ _power_rows(np.tile(x, segments), m)[:, :, None])[:, :, 0]
-           for m in range(orders)]
+    both = _power_rows(np.tile(x, segments), orders) @ np.swapaxes(c, 1, 2)   # (n, m, basis)
+    out = [np.ascontiguousarray(both[:, m]) for m in range(orders)]
     for b in out:
         b.setflags(write=False)
     return out
@@ -142,10 +146,9 @@ class QuinticPath:
 
     def basis(self, seg, x, orders=3):
         """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
-        c = self.coef[seg]                                          # (n, 6 basis, 6 powers)
+        both = _power_rows(x, orders) @ np.swapaxes(self.coef[seg], 1, 2)   # (n, m, basis)
         h = self.h[seg][:, None]
-        return [(c @ _power_rows(x, m)[:, :, None])[:, :, 0] * h ** -m
-                for m in range(orders)]
+        return [both[:, m] * h ** -m for m in range(orders)]
 
     def local_points(self, p, seg):
         """Return the six control points acting on each sample: (n, 6, 2)."""
@@ -156,6 +159,19 @@ class QuinticPath:
         loc = self.local_points(p, seg)
         stacked = np.stack(basis, axis=1) if len(basis) > 1 else basis[0][:, None]
         return list(np.swapaxes(stacked @ loc, 0, 1))      # (orders, n, 2)
+
+    def windows(self, p):
+        """Return the six control points acting on every segment, a view: (N, 6, 2)."""
+        return windows(p)
+
+    def values_everywhere(self, p, stacked, orders):
+        """
+        Return q and its time derivatives at the same local samples on every segment.
+
+        ``stacked`` is (N, samples x orders, 6), sample-major within a
+        segment; returns (N x samples, orders, 2).
+        """
+        return (stacked @ self.windows(p)).reshape(-1, orders, 2)
 
     def polynomials(self, p, orders=3):
         """
@@ -196,6 +212,13 @@ class QuinticPath:
     def velocity_scale(self):
         """Return s with V_i = s_i (P_{i+1} - P_i) per joint, (N + 4,), 1/s."""
         return velocity_scale(self.breaks, self.tf)
+
+
+def windows(values):
+    """Return the rows i .. i + 5 of (N + 5, ...) values for every segment i, a view: (N, 6, ...)."""
+    values = np.ascontiguousarray(values)
+    return as_strided(values, (values.shape[0] - DEGREE, WIDTH) + values.shape[1:],
+                      (values.strides[0],) + values.strides, writeable=False)
 
 
 def knots(breaks, duration=1.0):
