@@ -118,6 +118,7 @@ class Solver:
         """
         lim = self.limits
         m = len(lim)
+        general = ~lim.simple
         scale = max(terms[0], 1e-300) / m
         mu_final = self.tol * scale     # the barrier's share of J at the end: tol
         mu = max(self.mu_start * scale, mu_final)
@@ -142,12 +143,14 @@ class Solver:
                     return x, value, True, 'converged'
                 mu = max(mu_final, min(0.1 * mu, (mu / scale) ** 1.5 * scale))
                 continue
-            shrink = ds < 0.0
+            # Simple bounds keep 0.5 % of their slack variable by variable, so a long
+            # stretch of the path can come to a bound in one step; other rows cut the step.
+            shrink = (ds < 0.0) & general
             alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
             phi = value - mu * np.sum(np.log(s))
             first = True
             while True:
-                trial = x + alpha * step
+                trial = lim.keep_inside(x + alpha * step, s, 0.005)
                 s_trial = lim.slack(trial)
                 if np.all(s_trial > 0.0):
                     candidate = self.cost(trial, 2 if first else 0)

@@ -133,6 +133,13 @@ class LinearLimits(_Rows):
         self.bounds = np.concatenate(bounds) if cols else np.zeros(0)
         # The segment a row's control points centre on (for refining where limits bind).
         self.segment = np.clip(self.cols[:, 0] // 2 + path.fixed, 0, path.segments - 1)
+        # Box rows are simple bounds +-x_i <= b: one coefficient, +-1.
+        nonzero = self.coefs != 0.0
+        self.simple = (nonzero.sum(axis=1) == 1) & (np.abs(self.coefs).sum(axis=1) == 1.0)
+        pick = np.argmax(nonzero, axis=1)
+        rows = np.arange(len(self))
+        self.simple_var = self.cols[rows, pick]
+        self.simple_sign = self.coefs[rows, pick]
 
     def slack(self, x):
         """Return b - G x."""
@@ -200,6 +207,30 @@ class Limits:
     def slack(self, x):
         return np.concatenate([part.slack(x) for part in self.sets]) if self.sets \
             else np.zeros(0)
+
+    @property
+    def simple(self):
+        """Return a bool per row: a simple bound +-x_i <= b."""
+        return np.concatenate([getattr(part, 'simple', np.zeros(len(part), dtype=bool))
+                               for part in self.sets]) if self.sets else np.zeros(0, dtype=bool)
+
+    def keep_inside(self, x, slack, share):
+        """
+        Return x with each variable held to at least ``share`` of its simple bounds' slack.
+
+        The fraction-to-the-boundary rule, per variable: along a Newton step,
+        every control point may approach its bound, none may reach it.
+        """
+        x = x.copy()
+        for part, s in zip(self.sets, self._split(slack)):
+            if not np.any(getattr(part, 'simple', ())):
+                continue
+            rows = part.simple
+            var, sign = part.simple_var[rows], part.simple_sign[rows]
+            floor = share * s[rows]
+            over = part.bounds[rows] - sign * x[var] < floor
+            x[var[over]] = sign[over] * (part.bounds[rows][over] - floor[over])
+        return x
 
     def strict(self, x):
         return all(np.all(part.slack(x) > 0.0) for part in self.sets)
