@@ -36,6 +36,7 @@ CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossing
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
 COARSENING = 4            # ... ranked on a knot vector this many times coarser
 COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
+BASIN = 0.02              # rad: a guess's run this close to an earlier one's end joins it
 LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
 CROSSING_REFINE_DURATION = 1.0  # s; ... and once around l0 crossings from this duration on,
 CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
@@ -515,9 +516,14 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
             # Rank the guesses on a coarser nested knot vector, refine the best exactly.
             coarse = _Attempt(problem, uniform(segments // ratio)) if ratio > 1 else fine
             trial = Solver(coarse.cost, coarse.limits, deadline, tol, COARSE_ITERATIONS)
-            best = None
+            best, found = None, []
+            # A run that comes within BASIN of a solution found before will end there.
+            trial.joined = lambda x: any(np.max(np.abs(x - y)) < BASIN for y in found)
             for guess in coarse.guesses(True):
-                x, value, _, _ = trial.solve(guess)
+                x, value, _, message = trial.solve(guess)
+                if message == 'joined':
+                    continue
+                found.append(x)
                 if np.isfinite(value) and (best is None or value < best[1]):
                     best = (x, value)
             solver.iterations, solver.history = trial.iterations, trial.history

@@ -57,6 +57,7 @@ class Solver:
         self.iterations = 0
         self.history = []
         self.mu_start = 1e-3       # initial barrier weight, relative to J / rows
+        self.joined = None         # optional x -> bool: stop, this run joins a known solution
 
     def _tick(self, value):
         self.history.append({'iteration': self.iterations, 'cost': value})
@@ -105,6 +106,8 @@ class Solver:
                     return x, value, False, 'line search failed', None
             x = trial
             terms = candidate if candidate[1] is not None else self.cost(x)
+            if self.joined is not None and self.joined(x):
+                return x, terms[0], False, 'joined', None
         return x, terms[0], False, 'iteration limit reached', None
 
     def _interior(self, x, terms):
@@ -169,6 +172,8 @@ class Solver:
             lam = lam + alpha_d * dlam
             x, s = trial, s_trial
             terms = candidate if candidate[1] is not None else self.cost(x)
+            if self.joined is not None and self.joined(x):
+                return x, terms[0], False, 'joined'
             if -slope <= 10.0 * m * mu:
                 mu = max(mu_final, min(0.2 * mu, (mu / scale) ** 1.5 * scale))
         return x, terms[0], False, 'iteration limit reached'
