@@ -41,6 +41,8 @@ LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
 CROSSING_REFINE_DURATION = 1.0  # s; ... and once around l0 crossings from this duration on,
 CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
+LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
+BINDING_SLACK = 1e-4      # a row with less slack than this binds (its junctions are refined)
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
 JOINTS = ('shoulder', 'elbow')
@@ -459,7 +461,7 @@ def _refine(attempt, x, solver, first):
     """
     path = attempt.path
     p = path.full(x)
-    binding = attempt.limits.binding(x, path.segments)
+    binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
     junction = binding != np.roll(binding, 1)
     junction[0] = False
     junction |= np.roll(junction, -1)
@@ -534,14 +536,21 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
                 start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
                 # Not a warm barrier: the coarse optimum can be far from the fine one.
                 start = fine.anchor if start is None else start
+        # Solves that only find where to refine stop at a looser tolerance.
+        solver.tol = max(tol, LOCATE_TOL)
         x, value, ok, message = solver.solve(start)
         for k in range(REFINE_PASSES):
             if not ok:
                 break
+            if k == REFINE_PASSES - 1:
+                solver.tol = tol
             before = fine
             fine, x, value, ok, message = _refine(fine, x, solver, k == 0)
             if fine is before:
                 break
+        if ok and solver.tol > tol:
+            solver.tol, solver.mu_start = tol, WARM_MU
+            x, value, ok, message = solver.solve(x)
     except DeadlineReached:
         x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
     p = fine.path.full(x)
