@@ -89,10 +89,9 @@ def passive_force(length, l0, f0, k_sh, derivatives=1):
     """
     length = np.asarray(length, dtype=float)
     gain, rate = force_scales(l0, f0, k_sh)
-    stretched = length >= l0
-    growth = np.where(stretched, np.exp(np.where(stretched, rate * (length - l0), 0.0)), 0.0)
-    force = np.where(stretched, gain * (growth - 1.0), 0.0)
-    slope = gain * rate * growth
+    growth = np.exp(rate * np.maximum(length - l0, 0.0))      # 1 at and below l0
+    force = gain * (growth - 1.0)
+    slope = np.where(length >= l0, gain * rate * growth, 0.0)
     if derivatives < 2:
         return force, slope
     return force, slope, slope * rate

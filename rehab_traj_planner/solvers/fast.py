@@ -146,7 +146,7 @@ class _Nodes:
         root = lo - ga * (hi - lo) / (gb - ga)
         powers = np.arange(WIDTH)
         slope_coef = coef[:, 1:] * powers[1:]
-        for _ in range(4):
+        for _ in range(3):     # from the secant start, quadratic: 1e-2, 1e-4, 1e-8, 1e-16
             xp = root[:, None] ** powers
             value = np.einsum('sp,sp->s', coef, xp)
             slope = np.einsum('sp,sp->s', slope_coef, xp[:, :-1])

@@ -58,6 +58,7 @@ class Solver:
         self.history = []
         self.mu_start = 1e-3       # initial barrier weight, relative to J / rows
         self.joined = None         # optional x -> bool: stop, this run joins a known solution
+        self._known = None         # (cost, x, terms) where the last solve converged
 
     def _tick(self, value):
         self.history.append({'iteration': self.iterations, 'cost': value})
@@ -81,7 +82,11 @@ class Solver:
         strictly feasible iterate and its cost terms to hand to the interior
         point (else None).
         """
-        terms = self.cost(x)
+        known = self._known
+        if known is not None and known[0] is self.cost and np.array_equal(known[1], x):
+            terms = known[2]       # a tighter solve from where a looser one stopped
+        else:
+            terms = self.cost(x)
         for _ in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             self._tick(value)
@@ -90,6 +95,7 @@ class Solver:
                 return x, value, False, 'no descent direction', None
             slope = float(grad @ step)
             if -slope <= self.tol * max(value, 1e-300):
+                self._known = (self.cost, x, terms)
                 return x, value, True, 'converged', None
             alpha = 1.0
             while True:
@@ -143,6 +149,7 @@ class Solver:
             slope = float(barrier_grad @ step)
             if -slope <= self.tol * value:
                 if mu <= mu_final:
+                    self._known = (self.cost, x, terms)
                     return x, value, True, 'converged'
                 mu = max(mu_final, min(0.1 * mu, (mu / scale) ** 1.5 * scale))
                 continue
