@@ -88,12 +88,12 @@ def _lift(basis):
 class _Blocks:
     """Quadrature nodes in blocks of NODES, one block per segment or per piece of one."""
 
-    def __init__(self, path, seg, x, w, basis=None):
+    def __init__(self, seg, w, basis):
         self.seg = seg                                            # (b,)
         self.node_seg = np.repeat(seg, NODES)
         self.w = w                                                # (b * NODES,)
-        self.basis = path.basis(self.node_seg, x, 3) if basis is None else basis
-        self.lift = _lift(self.basis)
+        self.basis = basis                                        # d^m B/dt^m at the nodes
+        self.lift = _lift(basis)
         self.stacked = None    # set on the whole path: values by segment windows
 
     def values(self, path, p):
@@ -104,6 +104,9 @@ class _Blocks:
         return path.values(p, self.node_seg, self.basis)
 
 
+_NO_CROSSINGS = (np.empty(0, dtype=int), np.empty(0), np.empty(0, dtype=int))
+
+
 class _Nodes:
     """Quadrature of one path: Gauss nodes per segment, split at l = l0 crossings."""
 
@@ -111,34 +114,33 @@ class _Nodes:
         self.path = path
         n = path.segments
         self.xg, self.wg = gauss(NODES)
-        seg = np.arange(n)
-        self.whole = _Blocks(path, seg, None, (path.h[:, None] * self.wg).ravel(),
+        self.whole = _Blocks(np.arange(n), (path.h[:, None] * self.wg).ravel(),
                              path.basis_everywhere(tuple(self.xg)))
         self.whole.stacked = np.stack(self.whole.basis, axis=1).reshape(n, NODES * 3, WIDTH)
         self.active = path.problem.muscles_active
         if self.active:
-            self.rows = path.problem.muscles.crossing_coefficients()          # (k, 3)
+            rows = path.problem.muscles.crossing_coefficients()              # (k, 3)
+            self.lever_rows, self.offsets = rows[:, :2].T.copy(), rows[:, 2]
             xs = np.linspace(0.0, 1.0, CROSSING_SAMPLES)
-            self.sample_powers = xs[:, None] ** np.arange(WIDTH)               # (9, 6)
+            self.sample_powers = (xs[:, None] ** np.arange(WIDTH)).T.copy()  # (6, 9)
 
     def crossings(self, p):
         """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
-        empty = (np.empty(0, dtype=int), np.empty(0), np.empty(0, dtype=int))
         if not self.active:
-            return empty
+            return _NO_CROSSINGS
         path = self.path
         # l - l0 is a spline too, with control values g; by the convex hull a segment
         # can cross only where its six values change sign.
-        g = np.swapaxes(windows(p @ self.rows[:, :2].T + self.rows[:, 2]), 1, 2)   # (N, k, 6)
-        seg, muscle = np.nonzero((g.min(axis=2) < 0.0) & (g.max(axis=2) > 0.0))
+        g = windows(p @ self.lever_rows + self.offsets)                  # (N, 6, k)
+        seg, muscle = np.nonzero((g.min(axis=1) < 0.0) & (g.max(axis=1) > 0.0))
         if seg.size == 0:
-            return empty
+            return _NO_CROSSINGS
         # On a segment, l(x) - l0 is a quintic in x; bracket at samples, Newton inside.
-        coef = np.einsum('sap,sa->sp', path.coef[seg], g[seg, muscle])
-        value = coef @ self.sample_powers.T
-        cand, i = np.nonzero(np.sign(value[:, :-1]) * np.sign(value[:, 1:]) < 0.0)
+        coef = (g[seg, :, muscle][:, None, :] @ path.coef[seg])[:, 0]    # (s, 6 powers)
+        value = coef @ self.sample_powers
+        cand, i = np.nonzero(value[:, :-1] * value[:, 1:] < 0.0)
         if cand.size == 0:
-            return empty
+            return _NO_CROSSINGS
         seg, muscle, coef = seg[cand], muscle[cand], coef[cand]
         ga, gb = value[cand, i], value[cand, i + 1]
         lo = i / (CROSSING_SAMPLES - 1.0)
@@ -148,55 +150,65 @@ class _Nodes:
         slope_coef = coef[:, 1:] * powers[1:]
         for _ in range(3):     # from the secant start, quadratic: 1e-2, 1e-4, 1e-8, 1e-16
             xp = root[:, None] ** powers
-            value = np.einsum('sp,sp->s', coef, xp)
-            slope = np.einsum('sp,sp->s', slope_coef, xp[:, :-1])
-            root = np.clip(root - value / np.where(slope == 0.0, 1.0, slope), lo, hi)
+            value = (coef * xp).sum(axis=1)
+            slope = (slope_coef * xp[:, :-1]).sum(axis=1)
+            root = np.minimum(np.maximum(root - value / np.where(slope == 0.0, 1.0, slope), lo),
+                              hi)
         order = np.lexsort((root, seg))
         return seg[order], root[order], muscle[order]
 
-    def blocks(self, p):
+    def blocks(self, p, with_crossings):
         """
-        Return the quadrature blocks for control points p, and the crossings.
+        Return the quadrature blocks for control points p, the crossings and their basis.
 
         A segment with a crossing is integrated by one block per piece between
-        crossings; its whole-segment nodes stay, with weight 0.
+        crossings; its whole-segment nodes stay, with weight 0. The basis at
+        the crossings themselves (None when not ``with_crossings``) comes from
+        the same evaluation as the pieces'.
         """
         cross = self.crossings(p)
         whole = self.whole
         if cross[0].size == 0:
-            return [(whole, whole.w)], cross
+            return [(whole, whole.w)], cross, None
         path = self.path
         # Pieces [previous crossing or 0, crossing] and [last crossing, 1] per segment.
         seg, x = cross[0], cross[1]                     # sorted by segment, then time
-        first = np.concatenate(([True], seg[1:] != seg[:-1]))
-        last = np.concatenate((seg[1:] != seg[:-1], [True]))
-        lo = np.concatenate((np.where(first, 0.0, np.roll(x, 1)), x[last]))
+        change = seg[1:] != seg[:-1]
+        first = np.concatenate(([True], change))
+        last = np.concatenate((change, [True]))
+        lo = np.concatenate((np.where(first, 0.0, np.concatenate(([0.0], x[:-1]))), x[last]))
         hi = np.concatenate((x, np.ones(int(last.sum()))))
-        seg = np.concatenate((seg, seg[last]))
+        piece = np.concatenate((seg, seg[last]))
         keep = hi - lo >= 1e-12
-        seg, lo, width = seg[keep], lo[keep], (hi - lo)[keep]
-        pieces = _Blocks(path, seg, (lo[:, None] + width[:, None] * self.xg).ravel(),
-                         ((width * path.h[seg])[:, None] * self.wg).ravel())
+        piece, lo, width = piece[keep], lo[keep], (hi - lo)[keep]
+        node_seg = np.repeat(piece, NODES)
+        node_x = (lo[:, None] + width[:, None] * self.xg).ravel()
+        n = node_seg.size
+        if with_crossings:
+            node_seg, node_x = np.concatenate((node_seg, seg)), np.concatenate((node_x, x))
+        basis = path.basis(node_seg, node_x, 3)
+        pieces = _Blocks(piece, ((width * path.h[piece])[:, None] * self.wg).ravel(),
+                         [b[:n] for b in basis])
         w = whole.w.copy()
-        w.reshape(-1, NODES)[cross[0]] = 0.0
-        return [(whole, w), (pieces, pieces.w)], cross
+        w.reshape(-1, NODES)[seg] = 0.0
+        return [(whole, w), (pieces, pieces.w)], cross, \
+            ([b[n:] for b in basis] if with_crossings else None)
 
 
-def _crossing_blocks(muscles, cross, position_basis, qd, tau):
+def _crossing_blocks(muscles, kink, cross, position_basis, qd, tau):
     """
     Hessian blocks from the moving split points: dJ/dP jumps across each crossing.
 
     At a crossing of muscle m, d tau / dP jumps by k D_m^T (D_m B) with k = dF/dl
     at l0+ (eq. 12), and the crossing time moves by dt_s/dP = -(D_m B) / (dl/dt).
-    ``position_basis``, qd and tau are at the crossings.
+    ``kink`` holds dF/dl at l0+ per muscle; ``position_basis``, qd and tau are
+    at the crossings.
     """
     muscle = cross[2]
     lever = muscles.jacobian[muscle]                              # (s, 2)
-    _, kink = passive_force(muscles.l0[muscle], muscles.l0[muscle], muscles.f0[muscle],
-                            muscles.k_sh)
-    dl_dt = np.einsum('si,si->s', lever, qd)
+    dl_dt = (lever * qd).sum(axis=1)
     dl = (position_basis[:, :, None] * lever[:, None, :]).reshape(muscle.size, LOCAL)  # D_m B
-    scale = 2.0 * kink * np.einsum('si,si->s', tau, lever) / np.abs(dl_dt)
+    scale = 2.0 * kink[muscle] * (tau * lever).sum(axis=1) / np.abs(dl_dt)
     return scale[:, None, None] * dl[:, :, None] * dl[:, None, :]
 
 
@@ -217,6 +229,9 @@ class TorqueCost:
         self.arm, self.muscles = problem.arm, problem.muscles
         lo = 2 * path.fixed
         self.free = slice(lo, 2 * path.count - lo)
+        if problem.muscles_active:
+            mus = problem.muscles
+            self.kink = passive_force(mus.l0, mus.l0, mus.f0, mus.k_sh)[1]   # dF/dl at l0+
 
     def __call__(self, x, order=2):
         """
@@ -227,16 +242,18 @@ class TorqueCost:
         """
         path = self.path
         p = path.full(x)
-        blocks, cross = self.quadrature.blocks(p)
+        blocks, cross, cross_basis = self.quadrature.blocks(p, order > 0)
         values = [blk.values(path, p) for blk, _ in blocks]
         weights = [w for _, w in blocks]
         crossings = cross[0].size if order else 0
         if crossings:
-            cross_basis = path.basis(cross[0], cross[1], 3)
             values.append(path.values(p, cross[0], cross_basis))
             weights.append(np.zeros(crossings))
-        q, qd, qdd = (np.concatenate(v) if len(values) > 1 else v[0] for v in zip(*values))
-        w = np.concatenate(weights) if len(weights) > 1 else weights[0]
+        if len(values) > 1:
+            q, qd, qdd = (np.concatenate(v) for v in zip(*values))
+            w = np.concatenate(weights)
+        else:
+            (q, qd, qdd), w = values[0], weights[0]
         if order == 0:
             tau = self.path.problem.torque(q, qd, qdd)
             return float(np.vdot(w[:, None] * tau, tau)), None, None, None
@@ -245,28 +262,34 @@ class TorqueCost:
         cost = float(np.vdot(wtau, tau))
         dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
         gz = 2.0 * (wtau[:, None, :] @ dz)[:, 0]                      # dJ/dz per node
-        gnz = 2.0 * w[:, None, None] * (np.swapaxes(dz, 1, 2) @ dz)
+        gnz = 2.0 * w[:, None, None] * (dz.transpose(0, 2, 1) @ dz)
         # Second-order term sum_i w tau_i d2 tau_i/dz2 of eq. (3).
         hz = gnz + 2.0 * inverse_dynamics_curvature(self.arm, q, qd, qdd, wtau, self.muscles)
-        cuts = np.cumsum([wb.size for wb in weights])[:-1]
-        gz, hz, gnz = (np.split(v, cuts) for v in (gz, hz, gnz))
-        lifts = [blk.lift.reshape(-1, NODES * 6, LOCAL) for blk, _ in blocks]
-        local = np.concatenate([(np.swapaxes(lift, 1, 2) @ g.reshape(-1, NODES * 6, 1))[:, :, 0]
-                                for lift, g in zip(lifts, gz)])
-        seg = np.concatenate([blk.seg for blk, _ in blocks])
-        grad = self.band.vector(seg, local)[self.free]
+        local, hblocks, ends = [], [], 0
+        for blk, _ in blocks:
+            part = slice(ends, ends + blk.w.size)
+            ends += blk.w.size
+            lift = blk.lift.reshape(-1, NODES * 6, LOCAL)
+            local.append((lift.transpose(0, 2, 1) @ gz[part].reshape(-1, NODES * 6, 1))[:, :, 0])
+            hblocks.append(_project(blk.lift, hz[part]))
+        seg = blocks[0][0].seg if len(blocks) == 1 else \
+            np.concatenate([blk.seg for blk, _ in blocks])
+        grad = self.band.vector(seg, local[0] if len(local) == 1 else np.concatenate(local))
         hseg = [seg]
-        hblocks = [_project(blk.lift, h) for (blk, _), h in zip(blocks, hz)]
         if crossings:
             hseg.append(cross[0])
-            hblocks.append(_crossing_blocks(self.muscles, cross, cross_basis[0],
+            hblocks.append(_crossing_blocks(self.muscles, self.kink, cross, cross_basis[0],
                                             qd[-crossings:], tau[-crossings:]))
-        hess = self.band.matrix(np.concatenate(hseg), np.concatenate(hblocks))[:, self.free]
+        hess = self.band.matrix(np.concatenate(hseg) if crossings else seg,
+                                np.concatenate(hblocks) if len(hblocks) > 1 else hblocks[0])
 
         def gauss_newton():
-            gn = np.concatenate([_project(blk.lift, g) for (blk, _), g in zip(blocks, gnz)])
-            return self.band.matrix(seg, gn)[:, self.free]
-        return cost, grad, hess, gauss_newton
+            gn, ends = [], 0
+            for blk, _ in blocks:
+                gn.append(_project(blk.lift, gnz[ends:ends + blk.w.size]))
+                ends += blk.w.size
+            return self.band.matrix(seg, np.concatenate(gn))[:, self.free]
+        return cost, grad[self.free], hess[:, self.free], gauss_newton
 
 
 def _joint_guess(path):
