@@ -44,6 +44,8 @@ REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
 BINDING_SLACK = 1e-4      # a row with less slack than this binds (its junctions are refined)
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
+PHASE_ONE_MARGIN = 0.05   # phase one aims this share inside the corridor radius
+PHASE_ONE_ITERATIONS = 60
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
 JOINTS = ('shoulder', 'elbow')
 
@@ -442,10 +444,12 @@ class _Attempt:
                         break
             if self.anchor is not None:
                 break
+        if self.anchor is None and problem.hand_corridor > 0.0:
+            self.anchor = _into_corridor(self)
         if self.anchor is None:
             why = ('the hand corridor: its straight line leaves the workspace or the range of '
-                   'motion, and neither the joint-space paths nor the optimum without the '
-                   'corridor keep to it (no starting path inside it)'
+                   'motion, and no path found by the joint-space guesses, the optimum without '
+                   'the corridor or a search for the least corridor violation keeps to it'
                    if problem.hand_corridor > 0.0 else
                    'the range of motion, excursion and speed limits')
             raise InfeasibleError(f'no path found within {why}')
@@ -460,6 +464,76 @@ class _Attempt:
                     if guess is not None:
                         out.append(guess)
         return out
+
+
+class _CorridorViolation:
+    """
+    Phase one for the corridor: sum over its check times of max(|d| - r', 0)^2.
+
+    d is the hand's distance from the start-goal line, r' the corridor radius
+    less PHASE_ONE_MARGIN; Gauss-Newton on the linearised distances (banded),
+    plus a small ridge so that the Newton matrix stays positive definite.
+    """
+
+    def __init__(self, path):
+        self.rows = CorridorLimits(path)
+        self.radius = path.problem.hand_corridor * (1.0 - PHASE_ONE_MARGIN)
+        self.checks = len(self.rows) // 2
+        self.size = 2 * path.free
+
+    @property
+    def margin(self):
+        """Return how far inside the corridor phase one aims, m."""
+        return self.rows.radius - self.radius
+
+    def worst(self, x):
+        """Return how far inside the corridor the path is at its check times, m (< 0: out)."""
+        return self.rows.radius - float(np.max(np.abs(self.rows._distance(x)[1])))
+
+    def __call__(self, x, order=2):
+        _, d = self.rows._distance(x)
+        excess = np.maximum(np.abs(d) - self.radius, 0.0)
+        value = float(excess @ excess)
+        if order == 0:
+            return value, None, None, None
+        self.rows.linearize(x)
+        c = self.checks
+        grad = np.bincount(self.rows.cols[:c].ravel(),
+                           (self.rows.coefs[:c] * (2.0 * excess * np.sign(d))[:, None]).ravel(),
+                           minlength=self.size)
+        hess = np.zeros((BAND + 1, self.size))
+        self.rows.add_weighted(hess, np.concatenate((2.0 * (excess > 0.0), np.zeros(c))))
+        hess[BAND] += 1e-9 * max(float(np.max(hess[BAND])), 1.0)
+        return value, grad, hess, lambda: hess
+
+
+def _into_corridor(attempt):
+    """
+    Return a start strictly inside the corridor and the other limits, found by phase one.
+
+    From the joint-space guesses, minimise the corridor violation within the
+    box and speed rows; None when no guess gets inside.
+    """
+    path = attempt.path
+    plain = Limits([part for part in attempt.limits.sets
+                    if not isinstance(part, CorridorLimits)])
+    for make in (_joint_guess, _cruise_guess):
+        start = next((x for x in (_off_the_faces(path, make(path), share)
+                                  for share in (0.05, 0.01, 0.0)) if plain.strict(x)), None)
+        if start is None:
+            continue
+        violation = _CorridorViolation(path)
+        search = Solver(violation, plain, None, 1e-12, PHASE_ONE_ITERATIONS)
+        # Done once inside by half the margin: a start warm starts can be pulled toward.
+        search.joined = lambda x: (violation.worst(x) >= 0.5 * violation.margin
+                                   and attempt.limits.strict(x))
+        x, _, _, _ = search.solve(start)
+        # Off the bounds phase one may have pressed on, while still inside the corridor.
+        for share in (0.02, 0.01, 0.005, 0.0):
+            trial = _off_the_faces(path, x, share)
+            if attempt.limits.strict(trial):
+                return trial
+    return None
 
 
 def _warm_start(attempt, evaluate):

@@ -115,10 +115,16 @@ def test_the_six_second_tightness_detour_and_its_excursion_limit():
     assert bounded.cost > plan.cost
 
 
-def test_a_corridor_whose_straight_line_the_arm_cannot_follow_is_still_planned():
-    # S1-T3's straight line passes closer to the shoulder than the elbow can bend, but a
-    # 0.3 m corridor has room for a curved path.
-    patient = patient_from_parameters({**NORMAL.parameters, 'hand_corridor': 0.3})
+@pytest.mark.parametrize('radius, excursion', [(0.3, None), (0.25, None), (0.2, 0.0)])
+def test_a_corridor_whose_straight_line_the_arm_cannot_follow_is_still_planned(radius,
+                                                                              excursion):
+    # S1-T3's straight line passes closer to the shoulder than the elbow can bend, but
+    # these corridors have room for a curved path. At 0.3 m the optimum without the
+    # corridor keeps to it; narrower ones need the search for a path inside (phase one).
+    changes = {'hand_corridor': radius}
+    if excursion is not None:
+        changes['max_excursion'] = excursion
+    patient = patient_from_parameters({**NORMAL.parameters, **changes})
     start, goal = POSTURES['S1'], POSTURES['T3']
     plan = plan_reach(start, goal, 0.9, patient=patient)
     hand = forward_kinematics(patient.arm, plan.evaluate(np.linspace(0.0, 0.9, 901))[0])
@@ -126,7 +132,9 @@ def test_a_corridor_whose_straight_line_the_arm_cannot_follow_is_still_planned()
     along = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
     rel = hand - ends[0]
     offset = np.abs(along[0] * rel[:, 1] - along[1] * rel[:, 0])
-    assert offset.max() <= 0.3 + 1e-4
+    assert offset.max() <= radius + 1e-4
+    # Narrower than the straight line's miss: the path bends out to the corridor's edge.
+    assert offset.max() > 0.1
 
 
 def test_the_slowest_tightness_reach_converges():
