@@ -215,7 +215,7 @@ class QuinticPath:
 
 
 def windows(values):
-    """Return the rows i .. i + 5 of (N + 5, ...) values for every segment i, a view: (N, 6, ...)."""
+    """Return rows i .. i + 5 of (N + 5, ...) values for every segment i, a view: (N, 6, ...)."""
     values = np.ascontiguousarray(values)
     return as_strided(values, (values.shape[0] - DEGREE, WIDTH) + values.shape[1:],
                       (values.strides[0],) + values.strides, writeable=False)

@@ -116,8 +116,8 @@ def test_the_six_second_tightness_detour_and_its_excursion_limit():
 
 
 @pytest.mark.parametrize('radius, excursion', [(0.3, None), (0.25, None), (0.2, 0.0)])
-def test_a_corridor_whose_straight_line_the_arm_cannot_follow_is_still_planned(radius,
-                                                                              excursion):
+def test_a_corridor_whose_straight_line_the_arm_cannot_follow_is_still_planned(
+        radius, excursion):
     # S1-T3's straight line passes closer to the shoulder than the elbow can bend, but
     # these corridors have room for a curved path. At 0.3 m the optimum without the
     # corridor keeps to it; narrower ones need the search for a path inside (phase one).
