@@ -169,9 +169,12 @@ class Solver:
                     if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
                         break
                 alpha *= 0.5
+                # At the quadrature's noise floor the merit cannot fall any more: done.
+                floor = -slope <= 1e3 * self.tol * value and mu <= mu_final
+                if floor and alpha < 1e-4:
+                    self._known = (self.cost, x, terms)
+                    return x, value, True, 'converged'
                 if alpha < 1e-10:
-                    if -slope <= 1e3 * self.tol * value and mu <= mu_final:
-                        return x, value, True, 'converged'
                     return x, value, False, 'line search failed'
             dlam = mu / s - lam - sigma * ds
             neg = dlam < 0.0
