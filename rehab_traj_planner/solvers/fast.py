@@ -31,7 +31,7 @@ from rehab_traj_planner.solvers.spline import BAND, gauss, greville, interpolate
 SEGMENT_TIME = 0.05       # s between knots
 MIN_SEGMENTS = 16
 MAX_SEGMENTS = 400
-NODES = 6                 # Gauss nodes per segment (or per piece between crossings)
+NODES = 5                 # Gauss nodes per segment (or per piece); 4 would err by 1e-6 in J
 CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
 COARSENING = 4            # ... ranked on a knot vector this many times coarser
