@@ -13,6 +13,7 @@ systems stay banded (solvers.interior).
 """
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -429,30 +430,36 @@ class _Attempt:
         if problem.hand_corridor > 0.0:
             sets.append(CorridorLimits(path))
         self.limits = Limits(sets)
+
+    @functools.cached_property
+    def anchor(self):
+        """
+        Return a strictly feasible start, made when first asked for (a warm start may not).
+
+        Raises InfeasibleError, naming the limits, when no guess fits.
+        """
+        path, problem = self.path, self.path.problem
         # Tried in order and made only when needed: the last one is a whole solve.
         makers = [_joint_guess, _cruise_guess]
         if problem.hand_corridor > 0.0:
             makers = [_hand_guess] + makers + [_uncorridored_guess]
-        self.anchor = None
         for make in makers:
             guess = make(path)
             if guess is not None:
                 for share in (None, 0.05, 0.01, 0.0):
                     x = guess if share is None else _off_the_faces(path, guess, share)
                     if self.limits.strict(x):
-                        self.anchor = x
-                        break
-            if self.anchor is not None:
-                break
-        if self.anchor is None and problem.hand_corridor > 0.0:
-            self.anchor = _into_corridor(self)
-        if self.anchor is None:
-            why = ('the hand corridor: its straight line leaves the workspace or the range of '
-                   'motion, and no path found by the joint-space guesses, the optimum without '
-                   'the corridor or a search for the least corridor violation keeps to it'
-                   if problem.hand_corridor > 0.0 else
-                   'the range of motion, excursion and speed limits')
-            raise InfeasibleError(f'no path found within {why}')
+                        return x
+        if problem.hand_corridor > 0.0:
+            x = _into_corridor(self)
+            if x is not None:
+                return x
+        why = ('the hand corridor: its straight line leaves the workspace or the range of '
+               'motion, and no path found by the joint-space guesses, the optimum without '
+               'the corridor or a search for the least corridor violation keeps to it'
+               if problem.hand_corridor > 0.0 else
+               'the range of motion, excursion and speed limits')
+        raise InfeasibleError(f'no path found within {why}')
 
     def guesses(self, several):
         """Return the strictly feasible initial guesses: the anchor, then the others."""
@@ -542,6 +549,8 @@ def _warm_start(attempt, evaluate):
     q = evaluate(greville(path.breaks, path.tf))[0]
     # Interpolation on other knots may cross a bound the motion touches: clip first.
     x = _off_the_faces(path, path.free_of(interpolate(path.breaks, path.tf, q)), 0.0)
+    if attempt.limits.strict(x):
+        return x
     start = _into_limits(attempt.limits, x, attempt.anchor)
     return attempt.anchor if start is None else start
 
@@ -606,6 +615,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
         segments = ratio * math.ceil(segments / ratio)
     fine = _Attempt(problem, uniform(segments))
     solver = Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
+    known = None
     try:
         start = fine.anchor
         if initial is not None:
@@ -636,6 +646,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
         # Solves that only find where to refine stop at a looser tolerance.
         solver.tol = max(tol, LOCATE_TOL)
         x, value, ok, message = solver.solve(start)
+        known = x                      # the latest solution on fine's knots
         for k in range(REFINE_PASSES):
             if not ok:
                 break
@@ -643,13 +654,15 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
                 solver.tol = tol
             before = fine
             fine, x, value, ok, message = _refine(fine, x, solver, k == 0)
+            known = x
             if fine is before:
                 break
         if ok and solver.tol > tol:
             solver.tol, solver.mu_start = tol, WARM_MU
             x, value, ok, message = solver.solve(x)
     except DeadlineReached:
-        x, value, ok, message = fine.anchor, math.nan, False, TIME_LIMIT_MESSAGE
+        x = known if known is not None else fine.anchor
+        value, ok, message = math.nan, False, TIME_LIMIT_MESSAGE
     p = fine.path.full(x)
     packed = fine.path.packed(p)
 

@@ -197,12 +197,14 @@ class Limits:
     def __init__(self, sets):
         self.sets = [part for part in sets if len(part)]
         self.sizes = [len(part) for part in self.sets]
+        ends = np.cumsum([0] + self.sizes)
+        self._slices = [slice(a, b) for a, b in zip(ends[:-1], ends[1:])]
 
     def __len__(self):
         return sum(self.sizes)
 
     def _split(self, y):
-        return np.split(y, np.cumsum(self.sizes)[:-1])
+        return [y[part] for part in self._slices]
 
     def slack(self, x):
         return np.concatenate([part.slack(x) for part in self.sets]) if self.sets \

@@ -276,13 +276,20 @@ def interpolate(breaks, duration, values):
     """
     Return the control points (N + 5, k) of the spline through values at the Greville points.
 
-    Exact for any spline on a coarser nested knot vector (it lies in this space).
+    Exact for any spline on a coarser nested knot vector (it lies in this space). The
+    collocation matrix does not depend on ``duration``, which only scales the abscissae.
     """
-    segments = len(breaks) - 1
-    t = knots(breaks, duration)
-    x = np.clip(greville(breaks, duration), t[0], t[-1])
-    at = BSpline.design_matrix(x, t, DEGREE).todia()
-    band = np.zeros((2 * DEGREE + 1, segments + DEGREE))
-    for offset, diagonal in zip(at.offsets, at.data):
-        band[DEGREE - offset] = diagonal
+    b = np.asarray(breaks)
+    x = np.clip(greville(breaks), 0.0, 1.0)
+    seg = np.clip(np.searchsorted(b, x, side='right') - 1, 0, b.size - 2)
+    local = np.clip((x - b[seg]) / np.diff(b)[seg], 0.0, 1.0)
+    # Row i: B_{seg_i + a}(x_i), a = 0..5, from the segment polynomials.
+    rows = (_power_rows(local, 1) @ np.swapaxes(segment_polynomials(breaks)[seg], 1, 2))[:, 0]
+    count = x.size
+    cols = seg[:, None] + np.arange(WIDTH)
+    band = np.zeros((2 * DEGREE + 1, count))
+    offset = DEGREE + np.arange(count)[:, None] - cols
+    keep = rows != 0.0
+    assert np.all((offset[keep] >= 0) & (offset[keep] <= 2 * DEGREE))
+    band[offset[keep], cols[keep]] = rows[keep]
     return solve_banded((DEGREE, DEGREE), band, values)
