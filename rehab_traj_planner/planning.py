@@ -15,8 +15,8 @@ from rehab_traj_planner.model.patient import NORMAL, Patient
 from rehab_traj_planner.solvers.fast import InfeasibleError, solve_fast
 from rehab_traj_planner.solvers.gradient import solve_gradient
 from rehab_traj_planner.solvers.polynomial import solve_polynomial
-from rehab_traj_planner.solvers.problem import (COSTS, minimum_jerk_motion, ReachProblem,
-                                                TIME_LIMIT_MESSAGE)
+from rehab_traj_planner.solvers.problem import (CORRIDOR_SLACK, COSTS, minimum_jerk_motion,
+                                                ReachProblem, TIME_LIMIT_MESSAGE)
 from scipy import ndimage
 
 SOLVER_FUNCTIONS = {'fast': solve_fast, 'gradient': solve_gradient}   # name -> JointSolution
@@ -25,7 +25,6 @@ MAX_RATE = 10000.0
 ROM_SLACK = 1e-5   # rad (0.0006 deg) the solvers may overshoot the range between samples
 ROM_ROUND_OFF = 1e-12   # rad; a sample this close outside a bound is put on it, no more
 ENVELOPE_RATE = 1000.0   # Hz; the safety envelope is checked this densely
-CORRIDOR_SLACK = 1e-6    # m the hand may stray beyond hand_corridor (round-off)
 CORRIDOR_GRID = math.radians(0.5)   # joint grid on which a corridor's passage is sought
 
 

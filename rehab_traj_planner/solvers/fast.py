@@ -20,12 +20,12 @@ import time
 import numpy as np
 from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, \
     inverse_dynamics_partials
-from rehab_traj_planner.model.kinematics import UnreachableError
+from rehab_traj_planner.model.kinematics import line_offset, UnreachableError
 from rehab_traj_planner.model.muscles import passive_force
 from rehab_traj_planner.solvers.interior import DeadlineReached, Solver
 from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, LinearLimits
-from rehab_traj_planner.solvers.problem import JointSolution, minimum_jerk_motion, \
-    minimum_jerk_profile, TIME_LIMIT_MESSAGE
+from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
+    minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
 from rehab_traj_planner.solvers.spline import BAND, gauss, greville, interpolate, LOCAL, \
     QuinticPath, refinement, split, uniform, WIDTH, windows
 
@@ -45,6 +45,8 @@ REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
 BINDING_SLACK = 1e-4      # a row with less slack than this binds (its junctions are refined)
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
+STRAY_SAMPLES = 33        # corridor samples per segment checked after a solve
+STRAY_PASSES = 2          # ... and re-solves with the segments where the hand strays cut
 PHASE_ONE_MARGIN = 0.05   # phase one aims this share inside the corridor radius
 PHASE_ONE_ITERATIONS = 60
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
@@ -432,6 +434,12 @@ class _Attempt:
         self.limits = Limits(sets)
 
     @functools.cached_property
+    def stray_basis(self):
+        """Return the position basis at STRAY_SAMPLES per segment, stacked by segment."""
+        x = tuple(np.linspace(0.0, 1.0, STRAY_SAMPLES))
+        return self.path.basis_everywhere(x, 1)[0].reshape(self.path.segments, -1, WIDTH)
+
+    @functools.cached_property
     def anchor(self):
         """
         Return a strictly feasible start, made when first asked for (a warm start may not).
@@ -555,7 +563,19 @@ def _warm_start(attempt, evaluate):
     return attempt.anchor if start is None else start
 
 
-def _refine(attempt, x, solver, first):
+def _strays(attempt, x):
+    """Return the segments where the hand leaves the corridor between its check times."""
+    path, problem = attempt.path, attempt.path.problem
+    if problem.hand_corridor <= 0.0:
+        return np.empty(0, dtype=int)
+    q = path.values_everywhere(path.full(x), attempt.stray_basis, 1)[:, 0]
+    off = line_offset(problem.arm, problem.start, problem.goal, q)
+    out = np.abs(off).reshape(path.segments, -1).max(axis=1) > (problem.hand_corridor
+                                                                 + CORRIDOR_SLACK)
+    return np.flatnonzero(out)
+
+
+def _refine(attempt, x, solver, first, strays_only=False):
     """
     Cut the segments around l = l0 crossings and limit junctions into LOCAL_SPLIT; re-solve.
 
@@ -563,22 +583,28 @@ def _refine(attempt, x, solver, first):
     limit starts or stops binding the path's smoothness drops too; a C4 spline
     with uniform knots resolves these only at about h^2. The current spline is
     exactly representable on the new knots (a warm start). Crossings count on
-    the ``first`` pass only.
+    the ``first`` pass only. Segments where the hand leaves the corridor
+    between its check times are cut on every pass (only they with
+    ``strays_only``), however fine they are already.
     """
     path = attempt.path
     p = path.full(x)
-    binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
-    junction = binding != np.roll(binding, 1)
-    junction[0] = False
-    junction |= np.roll(junction, -1)
-    seg = np.flatnonzero(junction)
-    crossing = attempt.cost.quadrature.crossings(p)[0] if first else np.empty(0, dtype=int)
-    # Faster reaches meet 1e-5 without; a path that rides l = l0 gains little from it.
-    if path.tf >= CROSSING_REFINE_DURATION and crossing.size <= CROSSING_REFINE_MAX:
-        seg = np.concatenate((seg, crossing))
-    seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
-    coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES
-    around = set(seg[coarse[seg]].tolist())
+    strays = _strays(attempt, x)
+    seg = np.empty(0, dtype=int)
+    if not strays_only:
+        binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
+        junction = binding != np.roll(binding, 1)
+        junction[0] = False
+        junction |= np.roll(junction, -1)
+        seg = np.flatnonzero(junction)
+        crossing = attempt.cost.quadrature.crossings(p)[0] if first else np.empty(0, dtype=int)
+        # Faster reaches meet 1e-5 without; a path that rides l = l0 gains little from it.
+        if path.tf >= CROSSING_REFINE_DURATION and crossing.size <= CROSSING_REFINE_MAX:
+            seg = np.concatenate((seg, crossing))
+        seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
+        coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES
+        seg = seg[coarse[seg]]
+    around = set(seg.tolist()) | set(strays.tolist())
     if not around:
         return attempt, x, solver.last[0], True, 'converged'
     refined = _Attempt(path.problem, split(path.breaks, around, LOCAL_SPLIT))
@@ -660,6 +686,14 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
         if ok and solver.tol > tol:
             solver.tol, solver.mu_start = tol, WARM_MU
             x, value, ok, message = solver.solve(x)
+        for _ in range(STRAY_PASSES):
+            if not ok:
+                break
+            before = fine
+            fine, x, value, ok, message = _refine(fine, x, solver, False, strays_only=True)
+            known = x
+            if fine is before:
+                break
     except DeadlineReached:
         x = known if known is not None else fine.anchor
         value, ok, message = math.nan, False, TIME_LIMIT_MESSAGE

@@ -111,6 +111,7 @@ def minimum_jerk_motion(problem, t, with_torque=True):
 
 
 TIME_LIMIT_MESSAGE = 'time limit reached'   # a solver's message when its deadline passed
+CORRIDOR_SLACK = 1e-6    # m the hand may stray beyond hand_corridor (round-off)
 
 
 def past(deadline):
