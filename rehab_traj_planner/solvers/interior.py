@@ -138,7 +138,10 @@ class Solver:
             if k:   # the first iterate was counted by Newton
                 self._tick(value)
             lim.linearize(x)
-            sigma = np.maximum(lam, mu / s) / s      # never below the primal barrier curvature
+            # Primal-dual weights: a variable pressed on its bound (slack ~1e-10 after the
+            # per-variable fraction to the boundary) leaves it as soon as lambda drops;
+            # the primal mu / s^2 would pin it, doubling its slack per step at best.
+            sigma = lam / s
             sigma_band = np.zeros_like(terms[2])
             lim.add_weighted(sigma_band, sigma)
             barrier_grad = grad + lim.transpose(mu / s)
