@@ -12,6 +12,11 @@ from rehab_traj_planner.solvers.spline import BAND
 from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 
+JAMMED = 0.1        # an interior-point step this short re-centres the barrier
+BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
+COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold
+
+
 class DeadlineReached(Exception):
     """The caller's deadline passed between two iterations."""
 
@@ -128,6 +133,11 @@ class Solver:
         lim = self.limits
         m = len(lim)
         general = ~lim.simple
+        if self.mu_start >= COLD_MU:
+            # A cold start: off the faces of the box first (a warm one keeps its contacts).
+            pushed = lim.push_off(x, BOUND_PUSH)
+            if lim.strict(pushed):
+                x, terms = pushed, self.cost(pushed)
         scale = max(terms[0], 1e-300) / m
         mu_final = self.tol * scale     # the barrier's share of J at the end: tol
         mu = max(self.mu_start * scale, mu_final)
@@ -187,6 +197,10 @@ class Solver:
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined'
-            if -slope <= 10.0 * m * mu:
+            if alpha < JAMMED:
+                # Short steps: the iterate left the central path; aim the barrier at a
+                # tenth of the mean complementarity again, which spreads the slacks.
+                mu = max(mu, 0.1 * float(np.mean(s * lam)))
+            elif -slope <= 10.0 * m * mu:
                 mu = max(mu_final, min(0.2 * mu, (mu / scale) ** 1.5 * scale))
         return x, terms[0], False, 'iteration limit reached'

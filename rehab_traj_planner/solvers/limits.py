@@ -234,6 +234,27 @@ class Limits:
             x[var[over]] = sign[over] * (part.bounds[rows][over] - floor[over])
         return x
 
+    def push_off(self, x, width):
+        """
+        Return x with every variable at least ``width`` inside its simple bounds.
+
+        A variable whose bounds lie closer than 2 width goes to their middle.
+        A cold interior-point start from the faces of the box would begin with
+        huge multipliers there, and free those control points slowly.
+        """
+        lower, upper = np.full(x.size, -np.inf), np.full(x.size, np.inf)
+        for part in self.sets:
+            rows = getattr(part, 'simple', None)
+            if rows is None or not np.any(rows):
+                continue
+            var, sign, bound = part.simple_var[rows], part.simple_sign[rows], part.bounds[rows]
+            np.maximum.at(lower, var[sign < 0.0], -bound[sign < 0.0])
+            np.minimum.at(upper, var[sign > 0.0], bound[sign > 0.0])
+        low, high = lower + width, upper - width
+        narrow = low > high
+        out = np.minimum(np.maximum(x, low), high)
+        return np.where(narrow, 0.5 * (lower + upper), out)
+
     def strict(self, x):
         return all(np.all(part.slack(x) > 0.0) for part in self.sets)
 
