@@ -234,3 +234,27 @@ def test_limit_rows_are_the_control_polygons_of_the_path_and_its_velocity(fixed)
                                           (velocity, velocity_points[fixed - 1:count - fixed])):
         rows = np.sum(coefs * free[cols], axis=1) + ends @ np.array([0.3, -1.2])
         np.testing.assert_allclose(rows, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_the_segments_where_the_hand_strays_from_its_corridor_are_found():
+    # The corridor rows hold at check times only; after a solve the path is checked
+    # densely and the segments where the hand strays are cut. Against a dense check
+    # of the same spline, segment by segment, on a path that strays in some.
+    from rehab_traj_planner.model.kinematics import line_offset
+    from rehab_traj_planner.solvers import fast
+    from rehab_traj_planner.solvers.spline import uniform
+    start, goal = np.array(POSTURES['S1']), np.array(POSTURES['T1'])
+    problem = problem_for(NORMAL, start, goal, 0.8, hand_corridor=0.004)
+    attempt = fast._Attempt(problem, uniform(10))
+    x = attempt.anchor + np.random.default_rng(5).normal(0.0, 0.01, attempt.anchor.size)
+    found = fast._strays(attempt, x)
+    path = attempt.path
+    p = path.full(x)
+    expected = []
+    for k in range(path.segments):
+        t = np.linspace(path.starts[k], path.starts[k] + path.h[k], 400)
+        q = path.evaluate(p, t, 1)[0]
+        if np.abs(line_offset(NORMAL.arm, start, goal, q)).max() > 0.004 + 1e-6:
+            expected.append(k)
+    assert 0 < len(expected) < path.segments
+    assert found.tolist() == expected
