@@ -495,15 +495,24 @@ def peak_speed(t, v, refine: bool = True) -> Tuple[float, float]:
 
     """
     t, v = _as_profile(t, v)
+    return _peak(t, v, refine)
+
+
+def _peak(t, v, refine=True) -> Tuple[float, float]:
+    """Return peak_speed() of a validated profile."""
     i = int(np.argmax(v))
     t_pk, v_pk = t[i], v[i]
     if refine and 0 < i < v.size - 1:
-        x = t[i - 1:i + 2] - t[i]
-        c2, c1, c0 = np.polyfit(x, v[i - 1:i + 2], 2)
+        # The parabola through the peak sample and its neighbours, x from t[i]:
+        # v = v[i] + c1 x + c2 x^2 (Newton's divided differences).
+        x0, x2 = t[i - 1] - t[i], t[i + 1] - t[i]
+        d0, d2 = (v[i - 1] - v[i]) / x0, (v[i + 1] - v[i]) / x2
+        c2 = (d2 - d0) / (x2 - x0)
+        c1 = d2 - c2 * x2
         if c2 < 0.0:
-            xv = float(np.clip(-c1 / (2.0 * c2), x[0], x[2]))
+            xv = float(min(max(-c1 / (2.0 * c2), x0), x2))
             t_pk = t[i] + xv
-            v_pk = max(v_pk, c0 + xv * (c1 + c2 * xv))
+            v_pk = max(v_pk, v[i] + xv * (c1 + c2 * xv))
     return float(v_pk), float(100.0 * (t_pk - t[0]) / (t[-1] - t[0]))
 
 
@@ -515,6 +524,11 @@ def peak_time_percent(t, v, refine: bool = True) -> float:
 def mean_speed(t, v) -> float:
     """Return the time-averaged speed, integral(v dt) / duration (trapezoid)."""
     t, v = _as_profile(t, v)
+    return _mean(t, v)
+
+
+def _mean(t, v) -> float:
+    """Return mean_speed() of a validated profile."""
     return _trapezoid(v, t) / float(t[-1] - t[0])
 
 
@@ -685,8 +699,8 @@ def trajectory_metrics(t, hand, speed=None, tc_method: str = 'chord') -> Traject
     v = speed_from_path(t, p) if speed is None else speed
     t, v = _as_profile(t, v)
     ci = curvature_indices(p, tc_method=tc_method)
-    v_pk, t_pk = peak_speed(t, v)
+    v_pk, t_pk = _peak(t, v)
     return TrajectoryMetrics(
         nc=ci.nc, mxc=ci.mxc, mdc=ci.mdc, tc=ci.tc, w=ci.w,
-        peak_speed=v_pk, peak_time_percent=t_pk, mean_speed=mean_speed(t, v),
+        peak_speed=v_pk, peak_time_percent=t_pk, mean_speed=_mean(t, v),
     )

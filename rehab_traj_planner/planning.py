@@ -315,7 +315,7 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
                          'solver')
     start = patient.check_posture(start, 'start')
     goal = patient.check_posture(goal, 'goal')
-    if np.allclose(start, goal, atol=1e-9):
+    if np.all(np.abs(start - goal) <= 1e-9 + 1e-5 * np.abs(goal)):   # np.allclose's test
         raise ValueError('start and goal are the same posture: there is nothing to plan')
     _check_corridor_passable(patient, start, goal)
     problem = reach_problem(patient, start, goal, duration, cost)
