@@ -503,8 +503,7 @@ def _peak(t, v, refine=True) -> Tuple[float, float]:
     i = int(np.argmax(v))
     t_pk, v_pk = t[i], v[i]
     if refine and 0 < i < v.size - 1:
-        # The parabola through the peak sample and its neighbours, x from t[i]:
-        # v = v[i] + c1 x + c2 x^2 (Newton's divided differences).
+        # Parabola v[i] + c1 x + c2 x^2 (x = t - t[i]) through the peak and its neighbours.
         x0, x2 = t[i - 1] - t[i], t[i + 1] - t[i]
         d0, d2 = (v[i - 1] - v[i]) / x0, (v[i + 1] - v[i]) / x2
         c2 = (d2 - d0) / (x2 - x0)
@@ -524,11 +523,6 @@ def peak_time_percent(t, v, refine: bool = True) -> float:
 def mean_speed(t, v) -> float:
     """Return the time-averaged speed, integral(v dt) / duration (trapezoid)."""
     t, v = _as_profile(t, v)
-    return _mean(t, v)
-
-
-def _mean(t, v) -> float:
-    """Return mean_speed() of a validated profile."""
     return _trapezoid(v, t) / float(t[-1] - t[0])
 
 
@@ -702,5 +696,5 @@ def trajectory_metrics(t, hand, speed=None, tc_method: str = 'chord') -> Traject
     v_pk, t_pk = _peak(t, v)
     return TrajectoryMetrics(
         nc=ci.nc, mxc=ci.mxc, mdc=ci.mdc, tc=ci.tc, w=ci.w,
-        peak_speed=v_pk, peak_time_percent=t_pk, mean_speed=_mean(t, v),
+        peak_speed=v_pk, peak_time_percent=t_pk, mean_speed=mean_speed(t, v),
     )
