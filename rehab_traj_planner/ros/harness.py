@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 PLAN_STATUS = 'rehab_traj_planner: plan'
+SPIN_PERIOD = 0.05   # s a spin thread waits for work before it looks whether to stop
 TRIAL_STATUS = 'mock_robot: trial'
 
 
@@ -115,12 +116,13 @@ class RosSession:
         self._executors = []
         self._threads = []
         self.nodes = []
+        self._stop = threading.Event()
 
     def spin(self, node, executor=None):
         """Spin ``node`` in its own executor thread (default node_executor) and return it."""
         executor = executor or node_executor(node, self.context)
         executor.add_node(node)
-        thread = threading.Thread(target=self._spin, args=(executor,), daemon=True,
+        thread = threading.Thread(target=self._spin, args=(executor, self._stop), daemon=True,
                                   name=f'spin-{node.get_name()}')
         self._executors.append(executor)
         self._threads.append(thread)
@@ -129,19 +131,24 @@ class RosSession:
         return node
 
     @staticmethod
-    def _spin(executor):
+    def _spin(executor, stop):
+        # spin_once in a loop, so that close() can stop the thread before it shuts the
+        # executor down: shutdown() under a running spin() destroys guard conditions
+        # that spin is still triggering ("cannot use Destroyable").
         try:
-            executor.spin()
+            while not stop.is_set() and executor.context.ok():
+                executor.spin_once(timeout_sec=SPIN_PERIOD)
         except Exception:   # the context was shut down under the executor
             if executor.context.ok():
                 raise
 
     def close(self):
-        """Stop every executor, join its thread, destroy the nodes, shut the context down."""
-        for executor in self._executors:
-            executor.shutdown(timeout_sec=2.0)
+        """Stop every spin thread, shut the executors down, destroy the nodes and the context."""
+        self._stop.set()
         for thread in self._threads:
             thread.join(timeout=5.0)
+        for executor in self._executors:
+            executor.shutdown(timeout_sec=2.0)
         for node in self.nodes:
             node.destroy_node()
         self._executors, self._threads, self.nodes = [], [], []
