@@ -36,6 +36,7 @@ CROSSING_REFINE_DURATION = 1.0  # s; ... and once around l0 crossings from this 
 CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
+REFINE_BINDING = 24        # ... and, on the first pass, a whole binding stretch of up to 24 segments
 BINDING_SLACK = 1e-4      # a row with less slack than this binds (its junctions are refined)
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 STRAY_SAMPLES = 33        # corridor samples per segment checked after a solve
@@ -353,7 +354,8 @@ def _refine(attempt, x, solver, first, strays_only=False):
         junction = binding != np.roll(binding, 1)
         junction[0] = False
         junction |= np.roll(junction, -1)
-        seg = np.flatnonzero(junction)
+        stretch = binding if (first and np.sum(binding) <= REFINE_BINDING) else False
+        seg = np.flatnonzero(junction | stretch)
         crossing = attempt.cost.quadrature.crossings(p)[0] if first else np.empty(0, dtype=int)
         # Faster reaches meet 1e-5 without; a path that rides l = l0 gains little from it.
         if path.tf >= CROSSING_REFINE_DURATION and crossing.size <= CROSSING_REFINE_MAX:
