@@ -165,6 +165,14 @@ def test_real_time_mode_takes_the_reach_duration(session):
     # report's stamp and began the reach's duration plus the settling before.
     end = stamp_nanoseconds(loop.client.last('reports').header.stamp)
     begin = end - round((0.72 + settle) * 1e9)
+
+    def received_to_the_end():
+        with loop.client.lock:
+            return any(stamp_nanoseconds(m.header.stamp) >= end
+                       for _, m in loop.client.joint_states[-5:])
+    # joint_states is best effort and its subscriber spins in another thread: on a
+    # loaded machine the last of it can arrive after the report.
+    wait_until(received_to_the_end, 5.0)
     with loop.client.lock:
         stamps = np.array([stamp_nanoseconds(m.header.stamp) for _, m in loop.client.joint_states
                            if begin <= stamp_nanoseconds(m.header.stamp) <= end])
