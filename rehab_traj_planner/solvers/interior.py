@@ -171,9 +171,11 @@ class Solver:
             shrink = (ds < 0.0) & general
             alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
             phi = value - mu * np.sum(np.log(s))
+            # At the quadrature's noise floor the merit cannot fall any more: done.
+            floor = -slope <= 1e3 * self.tol * value and mu <= mu_final
             first = True
             while True:
-                trial = lim.keep_inside(x + alpha * step, s, 0.005)
+                trial = lim.keep_inside(x + alpha * step, x, 0.005)
                 s_trial = lim.slack(trial)
                 if np.all(s_trial > 0.0):
                     candidate = self.cost(trial, 2 if first else 0)
@@ -182,8 +184,6 @@ class Solver:
                     if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
                         break
                 alpha *= 0.5
-                # At the quadrature's noise floor the merit cannot fall any more: done.
-                floor = -slope <= 1e3 * self.tol * value and mu <= mu_final
                 if floor and alpha < 1e-4:
                     self._known = (self.cost, x, terms)
                     return x, value, True, 'converged'

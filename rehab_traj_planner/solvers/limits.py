@@ -216,23 +216,32 @@ class Limits:
         return np.concatenate([getattr(part, 'simple', np.zeros(len(part), dtype=bool))
                                for part in self.sets]) if self.sets else np.zeros(0, dtype=bool)
 
-    def keep_inside(self, x, slack, share):
+    @functools.cached_property
+    def bounds(self):
+        """Return the lower and upper limit of each variable by its simple rows, +-inf if none."""
+        size = self.sets[0].size if self.sets else 0
+        lower, upper = np.full(size, -np.inf), np.full(size, np.inf)
+        for part in self.sets:
+            rows = getattr(part, 'simple', None)
+            if rows is None or not np.any(rows):
+                continue
+            var, sign, bound = part.simple_var[rows], part.simple_sign[rows], part.bounds[rows]
+            np.maximum.at(lower, var[sign < 0.0], -bound[sign < 0.0])
+            np.minimum.at(upper, var[sign > 0.0], bound[sign > 0.0])
+        return lower, upper
+
+    def keep_inside(self, x, start, share):
         """
-        Return x with each variable held to at least ``share`` of its simple bounds' slack.
+        Return x with each variable keeping ``share`` of the slack to its bounds it had at start.
 
         The fraction-to-the-boundary rule, per variable: along a Newton step,
         every control point may approach its bound, none may reach it.
         """
-        x = x.copy()
-        for part, s in zip(self.sets, self._split(slack)):
-            if not np.any(getattr(part, 'simple', ())):
-                continue
-            rows = part.simple
-            var, sign = part.simple_var[rows], part.simple_sign[rows]
-            floor = share * s[rows]
-            over = part.bounds[rows] - sign * x[var] < floor
-            x[var[over]] = sign[over] * (part.bounds[rows][over] - floor[over])
-        return x
+        lower, upper = self.bounds
+        with np.errstate(invalid='ignore'):      # inf - inf where a bound is absent
+            low = np.where(np.isfinite(lower), lower + share * (start - lower), -np.inf)
+            high = np.where(np.isfinite(upper), upper - share * (upper - start), np.inf)
+        return np.minimum(np.maximum(x, low), high)
 
     def push_off(self, x, width):
         """
@@ -242,14 +251,7 @@ class Limits:
         A cold interior-point start from the faces of the box would begin with
         huge multipliers there, and free those control points slowly.
         """
-        lower, upper = np.full(x.size, -np.inf), np.full(x.size, np.inf)
-        for part in self.sets:
-            rows = getattr(part, 'simple', None)
-            if rows is None or not np.any(rows):
-                continue
-            var, sign, bound = part.simple_var[rows], part.simple_sign[rows], part.bounds[rows]
-            np.maximum.at(lower, var[sign < 0.0], -bound[sign < 0.0])
-            np.minimum.at(upper, var[sign > 0.0], bound[sign > 0.0])
+        lower, upper = self.bounds
         low, high = lower + width, upper - width
         narrow = low > high
         out = np.minimum(np.maximum(x, low), high)
