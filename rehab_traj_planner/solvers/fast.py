@@ -126,6 +126,15 @@ def _into_limits(limits, x, anchor):
     return None
 
 
+def _first_inside(limits, path, x, shares):
+    """Return the first of x moved off the faces by each share (None: as is) strictly inside."""
+    for share in shares:
+        trial = x if share is None else _off_the_faces(path, x, share)
+        if limits.strict(trial):
+            return trial
+    return None
+
+
 def _off_the_faces(path, x, share):
     """
     Return x with its free control points moved inside the box.
@@ -212,11 +221,10 @@ class _Attempt:
             makers = [_hand_guess] + makers + [_uncorridored_guess]
         for make in makers:
             guess = make(path)
-            if guess is not None:
-                for share in (None, 0.05, 0.01, 0.0):
-                    x = guess if share is None else _off_the_faces(path, guess, share)
-                    if self.limits.strict(x):
-                        return x
+            x = None if guess is None else _first_inside(self.limits, path, guess,
+                                                         (None, 0.05, 0.01, 0.0))
+            if x is not None:
+                return x
         if problem.hand_corridor > 0.0:
             x = _into_corridor(self)
             if x is not None:
@@ -292,8 +300,7 @@ def _into_corridor(attempt):
     plain = Limits([part for part in attempt.limits.sets
                     if not isinstance(part, CorridorLimits)])
     for make in (_joint_guess, _cruise_guess):
-        start = next((x for x in (_off_the_faces(path, make(path), share)
-                                  for share in (0.05, 0.01, 0.0)) if plain.strict(x)), None)
+        start = _first_inside(plain, path, make(path), (0.05, 0.01, 0.0))
         if start is None:
             continue
         violation = _CorridorViolation(path)
@@ -303,10 +310,9 @@ def _into_corridor(attempt):
                                    and attempt.limits.strict(x))
         x, _, _, _ = search.solve(start)
         # Off the bounds phase one may have pressed on, while still inside the corridor.
-        for share in (0.02, 0.01, 0.005, 0.0):
-            trial = _off_the_faces(path, x, share)
-            if attempt.limits.strict(trial):
-                return trial
+        x = _first_inside(attempt.limits, path, x, (0.02, 0.01, 0.005, 0.0))
+        if x is not None:
+            return x
     return None
 
 
