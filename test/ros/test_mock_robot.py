@@ -63,6 +63,13 @@ class Loop:
         assert all(r.successful for r in set_parameters(self.robot, {'initial_position': q}))
         assert self.client.reset_robot().success
 
+    def trajectory_publisher(self):
+        """Return a publisher of our own trajectories to the robot, once it listens."""
+        publisher = self.client.create_publisher(JointTrajectory,
+                                                 'rehab_traj_planner/joint_trajectory', 10)
+        assert wait_until(lambda: publisher.get_subscription_count() >= 1, 10.0)
+        return publisher
+
     def trial(self, start, goal, timeout=30.0):
         """Place the arm at start, plan start -> goal, wait for the trial report."""
         self.place(start)
@@ -189,9 +196,7 @@ def test_real_time_mode_takes_the_reach_duration(session):
 def test_invalid_trajectories_are_rejected_and_bad_parameters_refused(session):
     loop = Loop(session, NORMAL)
     loop.place('S2')
-    publisher = loop.client.create_publisher(JointTrajectory,
-                                             'rehab_traj_planner/joint_trajectory', 10)
-    assert wait_until(lambda: publisher.get_subscription_count() >= 1, 10.0)
+    publisher = loop.trajectory_publisher()
     msg = JointTrajectory(joint_names=list(JOINTS))      # no points
     count = loop.robot.trials
     publisher.publish(msg)
@@ -294,9 +299,7 @@ def _trajectory(t, q, qd=None, effort=None):
 def test_the_mock_robot_refuses_what_leaves_the_envelope_and_says_so(session):
     loop = Loop(session, NORMAL)
     loop.place('S2')
-    publisher = loop.client.create_publisher(JointTrajectory,
-                                             'rehab_traj_planner/joint_trajectory', 10)
-    assert wait_until(lambda: publisher.get_subscription_count() >= 1, 10.0)
+    publisher = loop.trajectory_publisher()
     s2 = np.array(POSTURES['S2'])
     t = np.linspace(0.0, 2.0, 21)
     ramp = 0.5 - 0.5 * np.cos(np.pi * t / 2.0)            # rest to rest
