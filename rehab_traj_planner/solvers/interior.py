@@ -13,6 +13,11 @@ from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 
 JAMMED = 0.1        # an interior-point step this short re-centres the barrier
+NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
+#                     is at the quadrature's noise floor: a new l = l0 crossing changes
+#                     the quadrature rule of its segment, and J jumps by its error
+SHIFTS = (1e-6, 1e-5, 1e-4, 1e-3)   # an indefinite Hessian is shifted by these shares
+#                     of its largest diagonal before falling back on Gauss-Newton
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
 COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold
 
@@ -30,26 +35,39 @@ def _solve_band(band, rhs):
     return step if info == 0 and np.all(np.isfinite(step)) else None
 
 
+def _shifted(band, rhs, shares):
+    """Solve with band's diagonal raised by each share of its largest entry in turn."""
+    top = max(float(np.max(np.abs(band[BAND]))), 1e-300)
+    for share in shares:
+        damped = band.copy()
+        damped[BAND] += share * top
+        step = _solve_band(damped, rhs)
+        if step is not None:
+            return step
+    return None
+
+
 def _direction(cost_terms, sigma_band, rhs):
-    """Newton direction: the exact Hessian if positive definite, else Gauss-Newton, else damped."""
+    """
+    Newton direction: the exact Hessian, shifted if it is not positive definite.
+
+    The shift keeps the curvature of the l = l0 crossings, which Gauss-Newton
+    lacks: on a path riding l0, Gauss-Newton steps overshoot the kink and the
+    line search cuts them to 1 %. Then Gauss-Newton, then Gauss-Newton damped.
+    """
     hess, gauss_newton = cost_terms[2], cost_terms[3]
     extra = 0.0 if sigma_band is None else sigma_band
-    step = _solve_band(hess + extra, rhs)
+    full = hess + extra
+    step = _solve_band(full, rhs)
+    if step is None:
+        step = _shifted(full, rhs, SHIFTS)
     if step is not None:
         return step
     band = gauss_newton() + extra
     step = _solve_band(band, rhs)
     if step is not None:
         return step
-    shift = 1e-10 * max(np.max(np.abs(band[BAND])), 1e-300)
-    for _ in range(12):
-        damped = band.copy()
-        damped[BAND] += shift
-        step = _solve_band(damped, rhs)
-        if step is not None:
-            return step
-        shift *= 10.0
-    return None
+    return _shifted(band, rhs, 10.0 ** np.arange(-10, 2))
 
 
 class Solver:
@@ -70,6 +88,10 @@ class Solver:
         self.iterations += 1
         if self.deadline is not None and time.perf_counter() > self.deadline:
             raise DeadlineReached
+
+    def _at_floor(self, slope, value):
+        """Tell whether a predicted decrease is within the quadrature's noise (see NOISE_FLOOR)."""
+        return -slope <= max(1e3 * self.tol, NOISE_FLOOR) * value
 
     def solve(self, x):
         """Minimise from a strictly feasible x; return x, J, ok, message."""
@@ -112,7 +134,7 @@ class Solver:
                     break
                 alpha *= 0.5
                 if alpha < 1e-8:
-                    if -slope <= 1e3 * self.tol * value:   # at the quadrature's noise floor
+                    if self._at_floor(slope, value):
                         return x, value, True, 'converged', None
                     return x, value, False, 'line search failed', None
             x = trial
@@ -172,7 +194,7 @@ class Solver:
             alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
             phi = value - mu * np.sum(np.log(s))
             # At the quadrature's noise floor the merit cannot fall any more: done.
-            floor = -slope <= 1e3 * self.tol * value and mu <= mu_final
+            floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
             first = True
             while True:
                 trial = lim.keep_inside(x + alpha * step, x, 0.005)

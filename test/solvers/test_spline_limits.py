@@ -142,6 +142,29 @@ def test_the_slowest_tightness_reach_converges():
     assert plan.converged and np.isfinite(plan.cost)
 
 
+RIDING_L0 = {
+    # A muscle's length grazes l0 for seconds: exact Hessians there are indefinite, and a new
+    # crossing changes its segment's quadrature rule (sweep seeds 105 and 111 of make bench).
+    'tight, 19.6 s': (FLEXOR_TIGHTNESS, (117.51, 0.0), (-20.0, 131.1), 19.638),
+    'five muscles, 3.1 s': (patient_from_parameters({
+        'muscles.enabled': [True, True, True, True, False, True],
+        'muscles.l0_scale': [1.0294184, 0.86115385, 0.82476501, 0.85301035, 1.0, 0.91315101],
+        'muscles.f0': [146.429739, 201.741095, 94.268019, 202.673149, 100.0, 176.153013]}),
+        (-7.12536994, 75.40033665), (120.0, 52.1362438), 3.1215102)}
+
+
+@pytest.mark.parametrize('case', sorted(RIDING_L0))
+def test_paths_that_ride_l0_converge_to_the_double_resolution_cost(case):
+    patient, start, goal, duration = RIDING_L0[case]
+    problem = problem_for(patient, np.radians(start), np.radians(goal), duration)
+    plan = solve_fast(problem)
+    assert plan.converged, plan.message
+    assert_within_limits(problem, plan)
+    fine = solve_fast(problem, segments=2 * default_segments(problem), initial=plan)
+    assert fine.converged
+    assert plan.cost == pytest.approx(fine.cost, rel=1e-5)
+
+
 def test_a_plan_with_active_limits_agrees_with_double_resolution():
     start, goal = np.radians([-7.55, 94.44]), np.radians([10.61, 38.23])
     problem = problem_for(FLEXOR_TIGHTNESS, start, goal, 3.0)
