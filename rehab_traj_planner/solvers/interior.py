@@ -16,8 +16,8 @@ JAMMED = 0.1        # an interior-point step this short re-centres the barrier
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
 #                     is at the quadrature's noise floor: a new l = l0 crossing changes
 #                     the quadrature rule of its segment, and J jumps by its error
-SHIFTS = (1e-6, 1e-5, 1e-4, 1e-3)   # an indefinite Hessian is shifted by these shares
-#                     of its largest diagonal before falling back on Gauss-Newton
+SHIFTS = (1e-8, 1e-6, 1e-4, 1e-3)   # an indefinite Hessian is shifted by these shares
+#                     of the cost's largest curvature before falling back on Gauss-Newton
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
 COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold
 
@@ -35,9 +35,9 @@ def _solve_band(band, rhs):
     return step if info == 0 and np.all(np.isfinite(step)) else None
 
 
-def _shifted(band, rhs, shares):
-    """Solve with band's diagonal raised by each share of its largest entry in turn."""
-    top = max(float(np.max(np.abs(band[BAND]))), 1e-300)
+def _shifted(band, rhs, shares, scale):
+    """Solve with band's diagonal raised by each share of scale in turn."""
+    top = max(scale, 1e-300)
     for share in shares:
         damped = band.copy()
         damped[BAND] += share * top
@@ -60,14 +60,16 @@ def _direction(cost_terms, sigma_band, rhs):
     full = hess + extra
     step = _solve_band(full, rhs)
     if step is None:
-        step = _shifted(full, rhs, SHIFTS)
+        # Scaled by the cost's own curvature: the barrier's weights on rows pressed
+        # on their bounds reach 1e9 and would freeze every other variable.
+        step = _shifted(full, rhs, SHIFTS, float(np.max(np.abs(hess[BAND]))))
     if step is not None:
         return step
     band = gauss_newton() + extra
     step = _solve_band(band, rhs)
     if step is not None:
         return step
-    return _shifted(band, rhs, 10.0 ** np.arange(-10, 2))
+    return _shifted(band, rhs, 10.0 ** np.arange(-10, 2), float(np.max(np.abs(band[BAND]))))
 
 
 class Solver:

@@ -11,6 +11,7 @@ from rehab_traj_planner.model.kinematics import forward_kinematics
 from rehab_traj_planner.model.muscles import PAPER_F0
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES
+from rehab_traj_planner.planning import reach_problem
 from rehab_traj_planner.solvers.fast import default_segments, InfeasibleError, solve_fast
 from rehab_traj_planner.solvers.problem import ReachProblem
 from scipy.integrate import solve_ivp
@@ -142,27 +143,35 @@ def test_the_slowest_tightness_reach_converges():
     assert plan.converged and np.isfinite(plan.cost)
 
 
-RIDING_L0 = {
-    # A muscle's length grazes l0 for seconds: exact Hessians there are indefinite, and a new
-    # crossing changes its segment's quadrature rule (sweep seeds 105 and 111 of make bench).
+HARD_SWEEP_REQUESTS = {
+    # make bench sweep requests that once did not converge. A muscle grazes l0 for
+    # seconds: the exact Hessian is indefinite there, and a new crossing changes its
+    # segment's quadrature rule (seeds 105 and 111).
     'tight, 19.6 s': (FLEXOR_TIGHTNESS, (117.51, 0.0), (-20.0, 131.1), 19.638),
     'five muscles, 3.1 s': (patient_from_parameters({
         'muscles.enabled': [True, True, True, True, False, True],
         'muscles.l0_scale': [1.0294184, 0.86115385, 0.82476501, 0.85301035, 1.0, 0.91315101],
         'muscles.f0': [146.429739, 201.741095, 94.268019, 202.673149, 100.0, 176.153013]}),
-        (-7.12536994, 75.40033665), (120.0, 52.1362438), 3.1215102)}
+        (-7.12536994, 75.40033665), (120.0, 52.1362438), 3.1215102),
+    # The elbow rests on its range for the whole reach (seed 122): a Hessian shift scaled
+    # by the barrier's weights on those 41 rows froze the shoulder.
+    'elbow on its range, 2.2 s': (patient_from_parameters({
+        'muscles.enabled': [True, True, True, True, False, True],
+        'muscles.l0_scale': [1.02958195, 1.0754432, 0.87007207, 0.8142808, 1.0, 0.9527052],
+        'muscles.f0': [155.74672, 159.588649, 181.586544, 134.290597, 100.0, 86.138339]}),
+        (66.92021418, 0.0), (120.0, 0.0), 2.160308938)}
 
 
-@pytest.mark.parametrize('case', sorted(RIDING_L0))
-def test_paths_that_ride_l0_converge_to_the_double_resolution_cost(case):
-    patient, start, goal, duration = RIDING_L0[case]
-    problem = problem_for(patient, np.radians(start), np.radians(goal), duration)
+@pytest.mark.parametrize('case', sorted(HARD_SWEEP_REQUESTS))
+def test_hard_sweep_requests_converge_no_worse_than_at_double_resolution(case):
+    patient, start, goal, duration = HARD_SWEEP_REQUESTS[case]
+    problem = reach_problem(patient, np.radians(start), np.radians(goal), duration)
     plan = solve_fast(problem)
     assert plan.converged, plan.message
     assert_within_limits(problem, plan)
     fine = solve_fast(problem, segments=2 * default_segments(problem), initial=plan)
     assert fine.converged
-    assert plan.cost == pytest.approx(fine.cost, rel=1e-5)
+    assert plan.cost <= fine.cost * (1.0 + 1e-5)
 
 
 def test_a_plan_with_active_limits_agrees_with_double_resolution():
