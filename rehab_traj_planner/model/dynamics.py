@@ -73,7 +73,7 @@ def inverse_dynamics_partials(arm, q, qd, qdd, muscles=None):
     w1, w2 = qd[..., 0], qd[..., 1]
     a1, a2 = qdd[..., 0], qdd[..., 1]
     m = mass_matrix(arm, q)
-    tau = np.einsum('...ij,...j->...i', m, qdd) + _bias(arm, q, qd)
+    tau = (m @ qdd[..., None])[..., 0] + _bias(arm, q, qd)
     # d/dq2 of M qdd + C qd; tau does not depend on q1 but through the muscles.
     dtau_dq = np.zeros(s2.shape + (2, 2))
     dtau_dq[..., 0, 1] = -b * s2 * (2.0 * a1 + a2) - b * c2 * (2.0 * w1 * w2 + w2 * w2)

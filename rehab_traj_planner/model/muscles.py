@@ -6,6 +6,7 @@ triceps lateral head, biceps, triceps long head.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -152,18 +153,25 @@ class PassiveMuscles:
         force, _ = self.forces(q)
         return -force @ self.jacobian
 
+    @functools.cached_property
+    def _lever_products(self):
+        """Return (dl_k/dth_i)(dl_k/dth_j) per muscle, flattened over (i, j): k x 4."""
+        return np.einsum('ki,kj->kij', self.jacobian, self.jacobian).reshape(-1, 4)
+
+    def _by_lever_products(self, per_muscle):
+        """Return sum_k per_muscle_k (dl_k/dth)(dl_k/dth)^T, (..., 2, 2)."""
+        return (per_muscle @ self._lever_products).reshape(per_muscle.shape[:-1] + (2, 2))
+
     def torque_and_stiffness(self, q):
         """Return the passive torque and its joint gradient d tau_muscles / d th, (..., 2, 2)."""
         force, slope = self.forces(q)
-        torque = -force @ self.jacobian
-        stiffness = -np.einsum('ki,...k,kj->...ij', self.jacobian, slope, self.jacobian)
-        return torque, stiffness
+        return -force @ self.jacobian, -self._by_lever_products(slope)
 
     def curvature(self, q, weights):
         """Return sum_i weights_i d2 tau_muscles_i / dq dq, (..., 2, 2), for Newton's method."""
         _, _, second = passive_force(self.lengths(q), self.l0, self.f0, self.k_sh, 2)
         lever = np.asarray(weights, dtype=float) @ self.jacobian.T        # (..., k)
-        return -np.einsum('...k,ki,kj->...ij', lever * second, self.jacobian, self.jacobian)
+        return -self._by_lever_products(lever * second)
 
     def energy(self, q):
         """Return the total elastic energy of the enabled muscles, J."""
