@@ -95,6 +95,16 @@ class Solver:
         """Tell whether a predicted decrease is within the quadrature's noise (see NOISE_FLOOR)."""
         return -slope <= max(1e3 * self.tol, NOISE_FLOOR) * value
 
+    def _kinked(self, slope, value, cut):
+        """
+        Tell whether the last step was cut and the decrease now predicted is under 1e3 tol.
+
+        On a path riding l = l0 the quadratic model lacks the curvature of the
+        crossings to come; Newton then creeps by 1e-9 J per step, at the level
+        of the quadrature's error (see NOISE_FLOOR).
+        """
+        return cut and -slope <= min(NOISE_FLOOR, 1e3 * self.tol) * value
+
     def solve(self, x):
         """Minimise from a strictly feasible x; return x, J, ok, message."""
         x, value, ok, message, inside = self._newton(x)
@@ -116,6 +126,7 @@ class Solver:
             terms = known[2]       # a tighter solve from where a looser one stopped
         else:
             terms = self.cost(x)
+        cut = False
         for _ in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             self._tick(value)
@@ -123,7 +134,7 @@ class Solver:
             if step is None or not np.isfinite(value):
                 return x, value, False, 'no descent direction', None
             slope = float(grad @ step)
-            if -slope <= self.tol * max(value, 1e-300):
+            if -slope <= self.tol * max(value, 1e-300) or self._kinked(slope, value, cut):
                 self._known = (self.cost, x, terms)
                 return x, value, True, 'converged', None
             alpha = 1.0
@@ -139,7 +150,7 @@ class Solver:
                     if self._at_floor(slope, value):
                         return x, value, True, 'converged', None
                     return x, value, False, 'line search failed', None
-            x = trial
+            x, cut = trial, alpha < 1.0
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined', None
@@ -167,6 +178,7 @@ class Solver:
         mu = max(self.mu_start * scale, mu_final)
         s = lim.slack(x)
         lam = mu / s
+        cut = False
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             if k:   # the first iterate was counted by Newton
@@ -184,6 +196,9 @@ class Solver:
                 return x, value, False, 'no descent direction'
             ds = -lim.direction(step)
             slope = float(barrier_grad @ step)
+            if mu <= mu_final and self._kinked(slope, value, cut):
+                self._known = (self.cost, x, terms)
+                return x, value, True, 'converged'
             if -slope <= self.tol * value:
                 if mu <= mu_final:
                     self._known = (self.cost, x, terms)
@@ -197,7 +212,7 @@ class Solver:
             phi = value - mu * np.sum(np.log(s))
             # At the quadrature's noise floor the merit cannot fall any more: done.
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
-            first = True
+            first, longest = True, alpha
             while True:
                 trial = lim.keep_inside(x + alpha * step, x, 0.005)
                 s_trial = lim.slack(trial)
@@ -217,7 +232,7 @@ class Solver:
             neg = dlam < 0.0
             alpha_d = min(1.0, 0.995 * np.min(-lam[neg] / dlam[neg])) if np.any(neg) else 1.0
             lam = lam + alpha_d * dlam
-            x, s = trial, s_trial
+            x, s, cut = trial, s_trial, alpha < longest
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined'

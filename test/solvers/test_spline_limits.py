@@ -148,6 +148,9 @@ HARD_SWEEP_REQUESTS = {
     # seconds: the exact Hessian is indefinite there, and a new crossing changes its
     # segment's quadrature rule (seeds 105 and 111).
     'tight, 19.6 s': (FLEXOR_TIGHTNESS, (117.51, 0.0), (-20.0, 131.1), 19.638),
+    # ... and, with steps cut to 1-25 % by the kinks, Newton crept by 1e-9 J per step (127).
+    'tight, 8.8 s': (FLEXOR_TIGHTNESS, (118.42541449, 59.75019197), (63.06658536, 42.37264655),
+                     8.827248439),
     'five muscles, 3.1 s': (patient_from_parameters({
         'muscles.enabled': [True, True, True, True, False, True],
         'muscles.l0_scale': [1.0294184, 0.86115385, 0.82476501, 0.85301035, 1.0, 0.91315101],
