@@ -38,6 +38,7 @@ REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
 REFINE_BINDING = 24       # ... and on the first pass a whole binding stretch of up to 24 segments
 BINDING_SLACK = 1e-4      # a row with less slack than this binds (its junctions are refined)
+END_GRADING = 12          # times the end segments may be cut for a reach near its speed bound
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 STRAY_SAMPLES = 33        # corridor samples per segment checked after a solve
 STRAY_PASSES = 2          # ... and re-solves with the segments where the hand strays cut
@@ -163,31 +164,32 @@ def _too_fast(problem, j, bound):
         f'deg/s: the shortest feasible duration is {bound}')
 
 
-def _speed_segments(problem, segments):
+def _speed_breaks(problem, segments):
     """
-    Return enough segments for a path within the speed limit, or raise InfeasibleError.
+    Return breaks for a path within the speed limit, or raise InfeasibleError.
 
     A reach needs tf > |qf - q0| / vmax (the time-optimal bound); a spline at
-    rest at both ends covers at most vmax (tf - lost) with lost ~ h/5 per end.
+    rest at both ends covers at most vmax (tf - lost), with lost ~ h/5 per end.
+    Close to that bound the end segments are cut in LOCAL_SPLIT, up to
+    END_GRADING times, where the path speeds up to its limit.
     """
+    breaks = uniform(segments)
     vmax = problem.max_joint_velocity
     if vmax is None:
-        return segments
+        return breaks
     need = np.abs(problem.goal - problem.start) / vmax
     j = int(np.argmax(need))
     if problem.duration <= need[j] * (1.0 + 1e-6):
         raise _too_fast(problem, j, f'above {need[j]:.3f} s')
     zero = problem.boundary_acceleration == 'zero'
-    while True:
-        path = QuinticPath(problem, uniform(segments), zero)
-        capacity = np.sum(_cruise_steps(path))                  # s: reach per unit speed
-        if np.all(need < capacity * (1.0 - 1e-6)) or segments >= MAX_SEGMENTS:
-            break
-        segments = min(MAX_SEGMENTS, 2 * segments)
-    if not np.all(need < capacity * (1.0 - 1e-6)):
-        shortest = problem.duration - capacity + need[j]
-        raise _too_fast(problem, j, f'about {shortest:.3f} s')
-    return segments
+    for cuts in range(END_GRADING + 1):
+        if cuts:
+            breaks = split(breaks, {0, len(breaks) - 2}, LOCAL_SPLIT)
+        capacity = np.sum(_cruise_steps(QuinticPath(problem, breaks, zero)))   # s per rad/s
+        if np.all(need < capacity * (1.0 - 1e-6)):
+            return breaks
+    shortest = problem.duration - capacity + need[j]
+    raise _too_fast(problem, j, f'about {shortest:.3f} s')
 
 
 class _Attempt:
@@ -398,13 +400,15 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     started = time.perf_counter()
     if segments is None:
         segments = default_segments(problem)
-    segments = _speed_segments(problem, segments)
+    breaks = _speed_breaks(problem, segments)
+    graded = len(breaks) - 1 > segments
     several = (initial is None and problem.muscles_active
                and problem.duration >= MULTISTART_DURATION)
-    ratio = min(COARSENING, segments // MIN_SEGMENTS) if several else 1
+    ratio = min(COARSENING, segments // MIN_SEGMENTS) if several and not graded else 1
     if ratio > 1:
         segments = ratio * math.ceil(segments / ratio)
-    fine = _Attempt(problem, uniform(segments))
+        breaks = uniform(segments)
+    fine = _Attempt(problem, breaks)
     solver = Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
     known = None
     try:

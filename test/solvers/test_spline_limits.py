@@ -97,6 +97,18 @@ def test_a_reach_just_slower_than_the_speed_limit_allows_is_planned_at_that_limi
     assert solution.cost > free.cost
 
 
+@pytest.mark.parametrize('margin', [1e-3, 1e-4])
+def test_a_reach_a_hair_slower_than_its_time_optimal_bound_is_planned(margin):
+    # 140 deg at 360 deg/s: 7/18 s. Feasible for any longer duration, with the path
+    # speeding up to the limit at once: its end segments are cut until it can.
+    start, goal = np.radians([-20.0, 0.0]), np.radians([120.0, 135.0])
+    duration = 7.0 / 18.0 * (1.0 + margin)
+    problem = problem_for(NORMAL, start, goal, duration)
+    solution = solve_fast(problem)
+    assert solution.converged, solution.message
+    assert_within_limits(problem, solution)       # the speed limit too, at 1 kHz
+
+
 def test_the_six_second_tightness_detour_and_its_excursion_limit():
     start, goal = np.radians([-7.55, 94.44]), np.radians([10.61, 38.23])
     unlimited = patient_from_parameters({**FLEXOR_TIGHTNESS.parameters, 'max_excursion': 0.0})
