@@ -10,7 +10,7 @@ nonlinear row at check times, linearised at each step.
 import functools
 
 import numpy as np
-from rehab_traj_planner.model.kinematics import forward_kinematics, jacobian, start_goal_line
+from rehab_traj_planner.model.kinematics import jacobian, line_offset, start_goal_line
 from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_scale, WIDTH
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
@@ -162,7 +162,7 @@ class CorridorLimits(_Rows):
         problem = path.problem
         self.path, self.size = path, 2 * path.free
         self.radius = problem.hand_corridor
-        self.origin, self.normal = start_goal_line(problem.arm, problem.start, problem.goal)
+        self.normal = start_goal_line(problem.arm, problem.start, problem.goal)[1]
         n = path.segments
         x = (np.arange(CORRIDOR_CHECKS) + 0.5) / CORRIDOR_CHECKS
         self.seg = np.repeat(np.arange(n), CORRIDOR_CHECKS)
@@ -176,7 +176,8 @@ class CorridorLimits(_Rows):
     def _distance(self, x):
         p = self.path.full(x)
         q = self.path.values(p, self.seg, [self.basis])[0]
-        return q, (forward_kinematics(self.path.problem.arm, q) - self.origin) @ self.normal
+        problem = self.path.problem
+        return q, line_offset(problem.arm, problem.start, problem.goal, q)
 
     def slack(self, x):
         """Return r - d and r + d at the check times."""
