@@ -51,8 +51,7 @@ def inverse_dynamics(arm, q, qd, qdd, muscles=None):
     """Joint torque tau that produces a motion, eq. (3), N m."""
     qdd = np.asarray(qdd, dtype=float)
     m = mass_matrix(arm, q)
-    return (np.einsum('...ij,...j->...i', m, qdd) + _bias(arm, q, qd)
-            - _passive(muscles, q))
+    return (m @ qdd[..., None])[..., 0] + _bias(arm, q, qd) - _passive(muscles, q)
 
 
 def forward_dynamics(arm, q, qd, tau, muscles=None):
