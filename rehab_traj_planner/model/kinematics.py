@@ -117,9 +117,13 @@ def start_goal_line(arm, start, goal):
     return ends[0], np.array([-along[1], along[0]])
 
 
-def line_offset(arm, start, goal, q):
-    """Return the signed distance (m) of the hand at postures q from the start-goal line."""
-    origin, normal = start_goal_line(arm, start, goal)
+def line_offset(arm, start, goal, q, line=None):
+    """
+    Return the signed distance (m) of the hand at postures q from the start-goal line.
+
+    ``line`` may pass start_goal_line(arm, start, goal), computed once.
+    """
+    origin, normal = start_goal_line(arm, start, goal) if line is None else line
     return (forward_kinematics(arm, q) - origin) @ normal
 
 

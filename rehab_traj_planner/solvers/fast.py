@@ -44,6 +44,8 @@ STRAY_SAMPLES = 33        # corridor samples per segment checked after a solve
 STRAY_PASSES = 2          # ... and re-solves with the segments where the hand strays cut
 PHASE_ONE_MARGIN = 0.05   # phase one aims this share inside the corridor radius
 PHASE_ONE_ITERATIONS = 60
+PROJECT_ITERATIONS = 5    # ... when it pulls an interior-point step back into the corridor
+WARM_MARGIN = 0.002       # ... there and for warm starts, this share inside the radius
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
 JOINTS = ('shoulder', 'elbow')
 
@@ -210,6 +212,21 @@ class _Attempt:
         return self.path.basis_everywhere(x, 1)[0].reshape(self.path.segments, -1, WIDTH)
 
     @functools.cached_property
+    def plain(self):
+        """Return the limits but the corridor (phase one keeps to them)."""
+        return Limits([part for part in self.limits.sets if not isinstance(part, CorridorLimits)])
+
+    @functools.cached_property
+    def _warm_violation(self):
+        return _CorridorViolation(self.path, WARM_MARGIN)
+
+    def repair(self, x, iterations=PHASE_ONE_ITERATIONS):
+        """Return x pulled back WARM_MARGIN into the corridor by phase one, else None."""
+        if not self.plain.strict(x):
+            return None
+        return _phase_one(self, x, WARM_MARGIN, (None, 0.0), iterations, self._warm_violation)
+
+    @functools.cached_property
     def anchor(self):
         """
         Return a strictly feasible start, made when first asked for (a warm start may not).
@@ -255,13 +272,13 @@ class _CorridorViolation:
     Phase one for the corridor: sum over its check times of max(|d| - r', 0)^2.
 
     d is the hand's distance from the start-goal line, r' the corridor radius
-    less PHASE_ONE_MARGIN; Gauss-Newton on the linearised distances (banded),
+    less a margin (PHASE_ONE_MARGIN); Gauss-Newton on the linearised distances (banded),
     plus a small ridge so that the Newton matrix stays positive definite.
     """
 
-    def __init__(self, path):
+    def __init__(self, path, margin=PHASE_ONE_MARGIN):
         self.rows = CorridorLimits(path)
-        self.radius = path.problem.hand_corridor * (1.0 - PHASE_ONE_MARGIN)
+        self.radius = path.problem.hand_corridor * (1.0 - margin)
         self.checks = len(self.rows) // 2
         self.size = 2 * path.free
 
@@ -291,31 +308,71 @@ class _CorridorViolation:
         return value, grad, hess, lambda: hess
 
 
+def _phase_one(attempt, start, margin, shares, iterations=PHASE_ONE_ITERATIONS,
+               violation=None):
+    """
+    Minimise the corridor violation from start, within the box and speed rows.
+
+    Done once inside by half of margin (a share of the radius); then moved off
+    the bounds phase one may have pressed on by the first of ``shares`` that
+    leaves it strictly inside every limit (see _first_inside), else None.
+    """
+    violation = _CorridorViolation(attempt.path, margin) if violation is None else violation
+    search = Solver(violation, attempt.plain, None, 1e-12, iterations)
+    search.joined = lambda x: (violation.worst(x) >= 0.5 * violation.margin
+                               and attempt.limits.strict(x))
+    x, _, _, _ = search.solve(start)
+    return _first_inside(attempt.limits, attempt.path, x, shares)
+
+
 def _into_corridor(attempt):
     """
     Return a start strictly inside the corridor and the other limits, found by phase one.
 
-    From the joint-space guesses, minimise the corridor violation within the
-    box and speed rows; None when no guess gets inside.
+    From the joint-space guesses; None when no guess gets inside. Inside by
+    half of PHASE_ONE_MARGIN: a start warm starts can be pulled toward.
     """
     path = attempt.path
-    plain = Limits([part for part in attempt.limits.sets
-                    if not isinstance(part, CorridorLimits)])
+    plain = attempt.plain
     for make in (_joint_guess, _cruise_guess):
         start = _first_inside(plain, path, make(path), (0.05, 0.01, 0.0))
         if start is None:
             continue
-        violation = _CorridorViolation(path)
-        search = Solver(violation, plain, None, 1e-12, PHASE_ONE_ITERATIONS)
-        # Done once inside by half the margin: a start warm starts can be pulled toward.
-        search.joined = lambda x: (violation.worst(x) >= 0.5 * violation.margin
-                                   and attempt.limits.strict(x))
-        x, _, _, _ = search.solve(start)
-        # Off the bounds phase one may have pressed on, while still inside the corridor.
-        x = _first_inside(attempt.limits, path, x, (0.02, 0.01, 0.005, 0.0))
+        x = _phase_one(attempt, start, PHASE_ONE_MARGIN, (0.02, 0.01, 0.005, 0.0))
         if x is not None:
             return x
     return None
+
+
+def _carried_over(attempt, x):
+    """
+    Return x, a solution carried over from other knots, strictly inside this attempt's limits.
+
+    A motion that kept to the corridor at other check times can stray from it
+    between them by micrometres: phase one from there, to WARM_MARGIN inside,
+    before pulling it toward the anchor.
+    """
+    if attempt.limits.strict(x):
+        return x
+    if attempt.path.problem.hand_corridor > 0.0:
+        start = attempt.repair(x)
+        if start is not None:
+            return start
+    start = _into_limits(attempt.limits, x, attempt.anchor)
+    return attempt.anchor if start is None else start
+
+
+def _projection(attempt):
+    """
+    Return x -> x pulled back inside the corridor by phase one, for the interior point.
+
+    None without a corridor. A step along the corridor's edge leaves it by
+    its curvature; the interior point, cut to the linearised rows, crept there
+    by 1-3 % of its step (see Solver.project).
+    """
+    if attempt.path.problem.hand_corridor <= 0.0:
+        return None
+    return functools.partial(attempt.repair, iterations=PROJECT_ITERATIONS)
 
 
 def _warm_start(attempt, evaluate):
@@ -323,11 +380,8 @@ def _warm_start(attempt, evaluate):
     path = attempt.path
     q = evaluate(greville(path.breaks, path.tf))[0]
     # Interpolation on other knots may cross a bound the motion touches: clip first.
-    x = _off_the_faces(path, path.free_of(interpolate(path.breaks, path.tf, q)), 0.0)
-    if attempt.limits.strict(x):
-        return x
-    start = _into_limits(attempt.limits, x, attempt.anchor)
-    return attempt.anchor if start is None else start
+    return _carried_over(attempt, _off_the_faces(
+        path, path.free_of(interpolate(path.breaks, path.tf, q)), 0.0))
 
 
 def _strays(attempt, x):
@@ -377,6 +431,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     refined = _Attempt(path.problem, split(path.breaks, around, LOCAL_SPLIT))
     start = _warm_start(refined, lambda t: path.evaluate(p, t, 1))
     solver.cost, solver.limits, solver.mu_start = refined.cost, refined.limits, WARM_MU
+    solver.project = _projection(refined)
     x, value, ok, message = solver.solve(start)
     return refined, x, value, ok, message
 
@@ -410,6 +465,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
         breaks = uniform(segments)
     fine = _Attempt(problem, breaks)
     solver = Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
+    solver.project = _projection(fine)
     known = None
     try:
         start = fine.anchor
@@ -420,6 +476,7 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
             # Rank the guesses on a coarser nested knot vector, refine the best exactly.
             coarse = _Attempt(problem, uniform(segments // ratio)) if ratio > 1 else fine
             trial = Solver(coarse.cost, coarse.limits, deadline, tol, COARSE_ITERATIONS)
+            trial.project = _projection(coarse)
             best, found = None, []
             # A run that comes within BASIN of a solution found before will end there.
             trial.joined = lambda x: any(np.max(np.abs(x - y)) < BASIN for y in found)
@@ -435,9 +492,8 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
                 p = coarse.path.full(best[0])
                 if ratio > 1:
                     p = refinement(coarse.path.breaks, ratio) @ p
-                start = _into_limits(fine.limits, fine.path.free_of(p), fine.anchor)
                 # Not a warm barrier: the coarse optimum can be far from the fine one.
-                start = fine.anchor if start is None else start
+                start = _carried_over(fine, fine.path.free_of(p))
         # Solves that only find where to refine stop at a looser tolerance.
         solver.tol = max(tol, LOCATE_TOL)
         x, value, ok, message = solver.solve(start)

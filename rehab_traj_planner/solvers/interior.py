@@ -83,6 +83,7 @@ class Solver:
         self.history = []
         self.mu_start = 1e-3       # initial barrier weight, relative to J / rows
         self.joined = None         # optional x -> bool: stop, this run joins a known solution
+        self.project = None        # optional x -> x or None: back inside the curved rows
         self._known = None         # (cost, x, terms) where the last solve converged
 
     def _tick(self, value):
@@ -103,7 +104,11 @@ class Solver:
         crossings to come; Newton then creeps by 1e-9 J per step, at the level
         of the quadrature's error (see NOISE_FLOOR).
         """
-        return cut and -slope <= min(NOISE_FLOOR, 1e3 * self.tol) * value
+        return cut and -slope <= self._kink_share() * value
+
+    def _kink_share(self):
+        """Return the share of J below which a cut step's predicted decrease is noise."""
+        return min(NOISE_FLOOR, 1e3 * self.tol)
 
     def solve(self, x):
         """Minimise from a strictly feasible x; return x, J, ok, message."""
@@ -168,6 +173,7 @@ class Solver:
         lim = self.limits
         m = len(lim)
         general = ~lim.simple
+        curved = lim.curved
         if self.mu_start >= COLD_MU:
             # A cold start: off the faces of the box first (a warm one keeps its contacts).
             pushed = lim.push_off(x, BOUND_PUSH)
@@ -196,7 +202,7 @@ class Solver:
                 return x, value, False, 'no descent direction'
             ds = -lim.direction(step)
             slope = float(barrier_grad @ step)
-            if mu <= mu_final and self._kinked(slope, value, cut):
+            if mu <= max(mu_final, self._kink_share() * scale) and self._kinked(slope, value, cut):
                 self._known = (self.cost, x, terms)
                 return x, value, True, 'converged'
             if -slope <= self.tol * value:
@@ -209,6 +215,13 @@ class Solver:
             # stretch of the path can come to a bound in one step; other rows cut the step.
             shrink = (ds < 0.0) & general
             alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
+            # Cut short by the linearised corridor, whose edge curves away from the step:
+            # take the step the other rows allow and pull it back inside (project).
+            projecting = self.project is not None and alpha < JAMMED
+            if projecting:
+                shrink &= ~curved
+                alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) \
+                    else 1.0
             phi = value - mu * np.sum(np.log(s))
             # At the quadrature's noise floor the merit cannot fall any more: done.
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
@@ -216,6 +229,10 @@ class Solver:
             while True:
                 trial = lim.keep_inside(x + alpha * step, x, 0.005)
                 s_trial = lim.slack(trial)
+                if projecting and not np.all(s_trial[curved] > 0.0):
+                    projected = self.project(trial)
+                    if projected is not None:
+                        trial, s_trial = projected, lim.slack(projected)
                 if np.all(s_trial > 0.0):
                     candidate = self.cost(trial, 2 if first else 0)
                     first = False

@@ -40,21 +40,33 @@ class _Rows:
         return np.bincount(self.cols.ravel(), (self.coefs * y[:, None]).ravel(),
                            minlength=self.size)
 
+    paired = False     # rows r + R are the negatives of rows r: one product serves both
+
     def add_weighted(self, band, sigma):
         """Add G^T diag(sigma) G to an upper band matrix in place."""
+        if self.paired:
+            half = len(self) // 2
+            sigma = sigma[:half] + sigma[half:]
+        cols = self.cols[:sigma.size]
         if getattr(self, '_pattern', None) is None:
             # The columns never change: where each product lands, once.
-            a, b = np.triu_indices(self.cols.shape[1])
-            repeat = (self.cols[:, a] == self.cols[:, b]) & (a != b)[None, :]
-            flat = (BAND + self.cols[:, a] - self.cols[:, b]) * self.size + self.cols[:, b]
+            a, b = np.triu_indices(cols.shape[1])
+            repeat = (cols[:, a] == cols[:, b]) & (a != b)[None, :]
+            flat = (BAND + cols[:, a] - cols[:, b]) * self.size + cols[:, b]
             self._pattern = (a, b, ~repeat, flat.ravel())
         a, b, once, flat = self._pattern
-        values = self._products(a, b, once) * sigma[:, None]
+        rows = np.flatnonzero(sigma)
+        if rows.size < sigma.size // 2:     # phase one weights the violated rows only
+            values = self._products(a, b, once, rows) * sigma[rows, None]
+            flat = flat.reshape(sigma.size, -1)[rows].ravel()
+        else:
+            values = self._products(a, b, once, slice(0, sigma.size)) * sigma[:, None]
         band += np.bincount(flat, values.ravel(), minlength=band.size).reshape(band.shape)
 
-    def _products(self, a, b, once):
-        """Return the coefficient products G_ra G_rb of each row (a repeated column once)."""
-        return self.coefs[:, a] * self.coefs[:, b] * once
+    def _products(self, a, b, once, rows=slice(None)):
+        """Return the coefficient products G_ra G_rb of rows (a repeated column once)."""
+        coefs = self.coefs[rows]
+        return coefs[:, a] * coefs[:, b] * once[rows]
 
 
 @functools.lru_cache(maxsize=64)
@@ -145,10 +157,10 @@ class LinearLimits(_Rows):
         """Return b - G x."""
         return self.bounds - np.sum(self.coefs * x[self.cols], axis=1)
 
-    def _products(self, a, b, once):
+    def _products(self, a, b, once, rows=slice(None)):
         if getattr(self, '_fixed_products', None) is None:
             self._fixed_products = super()._products(a, b, once)    # linear rows: constant
-        return self._fixed_products
+        return self._fixed_products[rows]
 
 
 class CorridorLimits(_Rows):
@@ -158,15 +170,19 @@ class CorridorLimits(_Rows):
     Rows at CORRIDOR_CHECKS times per segment, linearised (Gauss-Newton) each step.
     """
 
+    paired = True
+
     def __init__(self, path):
         problem = path.problem
         self.path, self.size = path, 2 * path.free
         self.radius = problem.hand_corridor
-        self.normal = start_goal_line(problem.arm, problem.start, problem.goal)[1]
+        self.line = start_goal_line(problem.arm, problem.start, problem.goal)
+        self.normal = self.line[1]
         n = path.segments
         x = (np.arange(CORRIDOR_CHECKS) + 0.5) / CORRIDOR_CHECKS
         self.seg = np.repeat(np.arange(n), CORRIDOR_CHECKS)
         self.basis = path.basis(self.seg, np.tile(x, n), 1)[0]               # (c, 6)
+        self._stacked = self.basis.reshape(n, CORRIDOR_CHECKS, WIDTH)
         local = 2 * self.seg[:, None] + np.arange(LOCAL) - 2 * path.fixed
         self._inside = (local >= 0) & (local < self.size)
         self.cols = np.tile(np.clip(local, 0, self.size - 1), (2, 1))
@@ -174,10 +190,9 @@ class CorridorLimits(_Rows):
         self.segment = np.tile(self.seg, 2)
 
     def _distance(self, x):
-        p = self.path.full(x)
-        q = self.path.values(p, self.seg, [self.basis])[0]
+        q = self.path.values_everywhere(self.path.full(x), self._stacked, 1)[:, 0]
         problem = self.path.problem
-        return q, line_offset(problem.arm, problem.start, problem.goal, q)
+        return q, line_offset(problem.arm, problem.start, problem.goal, q, self.line)
 
     def slack(self, x):
         """Return r - d and r + d at the check times."""
@@ -215,6 +230,12 @@ class Limits:
     def simple(self):
         """Return a bool per row: a simple bound +-x_i <= b."""
         return np.concatenate([getattr(part, 'simple', np.zeros(len(part), dtype=bool))
+                               for part in self.sets]) if self.sets else np.zeros(0, dtype=bool)
+
+    @property
+    def curved(self):
+        """Return a bool per row: nonlinear in x (its linearisation only predicts it)."""
+        return np.concatenate([np.full(len(part), isinstance(part, CorridorLimits))
                                for part in self.sets]) if self.sets else np.zeros(0, dtype=bool)
 
     @functools.cached_property

@@ -1,5 +1,6 @@
 """The spline solver's limits: range, speed, excursion, corridor, end accelerations, deadline."""
 
+import dataclasses
 import math
 import time
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 from rehab_traj_planner import plan_reach, PlanningError
 from rehab_traj_planner.model.dynamics import forward_dynamics
-from rehab_traj_planner.model.kinematics import forward_kinematics
+from rehab_traj_planner.model.kinematics import forward_kinematics, line_offset
 from rehab_traj_planner.model.muscles import PAPER_F0
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES
@@ -241,6 +242,29 @@ def test_the_hand_stays_in_its_corridor():
     assert offset(free).max() > 0.02
     assert offset(solution).max() <= 0.01 + 1e-4
     assert solution.cost > free.cost
+
+
+NARROW_CORRIDORS = {
+    # Tight flexors, random corridor reaches that once did not converge. A plan carried
+    # over to finer knots left the corridor by 10 um between its old check times ...
+    '36 mm, 1.8 s': ((5.83814545, 1.01208163), (8.24071401, 81.34141368), 1.76667283, 0.036015),
+    # ... and interior-point steps along the corridor's curved edge were cut to 1-3 %.
+    '158 mm, 5.2 s': ((54.10831732, 52.88711276), (-0.65416363, 110.41364585), 5.23549777,
+                      0.158166),
+    '28 mm, 3.5 s': ((52.17031058, 16.41319899), (-17.71752054, 114.3278721), 3.4727065,
+                     0.027948)}
+
+
+@pytest.mark.parametrize('case', sorted(NARROW_CORRIDORS))
+def test_narrow_corridors_on_the_tight_arm_are_planned_and_kept(case):
+    start, goal, duration, radius = NARROW_CORRIDORS[case]
+    patient = dataclasses.replace(FLEXOR_TIGHTNESS, hand_corridor=radius)
+    problem = reach_problem(patient, np.radians(start), np.radians(goal), duration)
+    solution = solve_fast(problem)
+    assert solution.converged, solution.message
+    _, q, _ = assert_within_limits(problem, solution)
+    offset = line_offset(patient.arm, problem.start, problem.goal, q)
+    assert np.abs(offset).max() <= radius + 1e-6
 
 
 def test_a_corridor_whose_line_the_elbow_cannot_follow_is_refused():
