@@ -319,8 +319,9 @@ def _phase_one(attempt, start, margin, shares, iterations=PHASE_ONE_ITERATIONS,
     """
     violation = _CorridorViolation(attempt.path, margin) if violation is None else violation
     search = Solver(violation, attempt.plain, None, 1e-12, iterations)
+    # Inside by half the margin (so inside the corridor) and strictly inside the rest.
     search.joined = lambda x: (violation.worst(x) >= 0.5 * violation.margin
-                               and attempt.limits.strict(x))
+                               and attempt.plain.strict(x))
     x, _, _, _ = search.solve(start)
     return _first_inside(attempt.limits, attempt.path, x, shares)
 
