@@ -167,7 +167,8 @@ class CorridorLimits(_Rows):
     """
     |n . (hand - hand0)| <= r at check times: the hand within r of the start-goal line.
 
-    Rows at CORRIDOR_CHECKS times per segment, linearised (Gauss-Newton) each step.
+    Rows at CORRIDOR_CHECKS times per segment of the longest length (fewer on shorter
+    ones, at least 2), linearised (Gauss-Newton) each step.
     """
 
     paired = True
@@ -179,10 +180,14 @@ class CorridorLimits(_Rows):
         self.line = start_goal_line(problem.arm, problem.start, problem.goal)
         self.normal = self.line[1]
         n = path.segments
-        x = (np.arange(CORRIDOR_CHECKS) + 0.5) / CORRIDOR_CHECKS
-        self.seg = np.repeat(np.arange(n), CORRIDOR_CHECKS)
-        self.basis = path.basis(self.seg, np.tile(x, n), 1)[0]               # (c, 6)
-        self._stacked = self.basis.reshape(n, CORRIDOR_CHECKS, WIDTH)
+        # As densely in time on cut segments as on the others: fewer per segment, 2 at least.
+        counts = np.maximum(2, np.round(CORRIDOR_CHECKS * path.h / path.h.max())).astype(int)
+        self.seg = np.repeat(np.arange(n), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        x = (np.arange(self.seg.size) - first + 0.5) / counts[self.seg]
+        self.basis = path.basis(self.seg, x, 1)[0]                           # (c, 6)
+        self._stacked = (self.basis.reshape(n, CORRIDOR_CHECKS, WIDTH)
+                         if np.all(counts == CORRIDOR_CHECKS) else None)
         local = 2 * self.seg[:, None] + np.arange(LOCAL) - 2 * path.fixed
         self._inside = (local >= 0) & (local < self.size)
         self.cols = np.tile(np.clip(local, 0, self.size - 1), (2, 1))
@@ -190,7 +195,9 @@ class CorridorLimits(_Rows):
         self.segment = np.tile(self.seg, 2)
 
     def _distance(self, x):
-        q = self.path.values_everywhere(self.path.full(x), self._stacked, 1)[:, 0]
+        p = self.path.full(x)
+        q = (self.path.values(p, self.seg, [self.basis])[0] if self._stacked is None else
+             self.path.values_everywhere(p, self._stacked, 1)[:, 0])
         problem = self.path.problem
         return q, line_offset(problem.arm, problem.start, problem.goal, q, self.line)
 
