@@ -16,7 +16,7 @@ JAMMED = 0.1        # an interior-point step this short re-centres the barrier
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
 #                     is at the quadrature's noise floor: a new l = l0 crossing changes
 #                     the quadrature rule of its segment, and J jumps by its error
-SHIFTS = (1e-8, 1e-6, 1e-4, 1e-3)   # an indefinite Hessian is shifted by these shares
+SHIFTS = (1e-8, 1e-6)      # an indefinite Hessian is shifted by these shares
 #                     of the cost's largest curvature before falling back on Gauss-Newton
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
 COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold

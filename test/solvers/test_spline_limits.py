@@ -175,7 +175,10 @@ HARD_SWEEP_REQUESTS = {
         'muscles.enabled': [True, True, True, True, False, True],
         'muscles.l0_scale': [1.02958195, 1.0754432, 0.87007207, 0.8142808, 1.0, 0.9527052],
         'muscles.f0': [155.74672, 159.588649, 181.586544, 134.290597, 100.0, 86.138339]}),
-        (66.92021418, 0.0), (120.0, 0.0), 2.160308938)}
+        (66.92021418, 0.0), (120.0, 0.0), 2.160308938),
+    # A fast reach without muscles (seed 159): shifted by 1e-3 of its largest curvature,
+    # the indefinite Hessian damped every step to linear convergence; Gauss-Newton does not.
+    'normal, 0.25 s': (NORMAL, (-20.0, 14.13157428), (27.53931007, 0.0), 0.24786054)}
 
 
 @pytest.mark.parametrize('case', sorted(HARD_SWEEP_REQUESTS))
