@@ -6,11 +6,13 @@ and plan_reach's median times, the cost error against a double-resolution
 solution and the goal error of re-integrating the dynamics under the plan's
 torque; then a random sweep of the planning domain (issue 10: starts and goals
 anywhere in the range, 0.05-20 s, any muscle profile) by profile and duration
-band; then the ROS service round-trip. Targets are checked and reported, not
+band; then random reaches with a hand corridor; then the ROS service
+round-trip. Targets are checked and reported, not
 asserted in tests.
 """
 
 import argparse
+import dataclasses
 import math
 import statistics
 import sys
@@ -212,6 +214,46 @@ def run_sweep(seed, count):
     return rows, met
 
 
+def run_corridor_sweep(seed, count):
+    """
+    Plan random reaches with a hand corridor; print the outcome and times; return all planned.
+
+    Corridors of 0.02-0.3 m, durations 0.3-6 s, the shipped profiles by turns,
+    starts and goals anywhere in the range. A refusal naming the corridor says
+    no path was found inside it; 'not converged' is a defect.
+    """
+    rng = np.random.default_rng(seed)
+    outcomes, ms = {'planned': 0, 'refused (corridor)': 0, 'refused (other)': 0,
+                    'not converged': 0}, []
+    for i in range(count):
+        base = (NORMAL, FLEXOR_TIGHTNESS)[i % 2]
+        patient = dataclasses.replace(base, hand_corridor=float(rng.uniform(0.02, 0.3)))
+        start = rng.uniform(patient.rom_lower, patient.rom_upper)
+        goal = rng.uniform(patient.rom_lower, patient.rom_upper)
+        duration = float(rng.uniform(0.3, 6.0))
+        began = time.perf_counter()
+        try:
+            plan_reach(start, goal, duration, patient)
+            outcome = 'planned'
+        except PlanningError as err:
+            outcome = ('not converged' if 'did not converge' in str(err) else
+                       'refused (corridor)' if 'corridor' in str(err) else 'refused (other)')
+            if outcome == 'not converged':
+                print(f'  DEFECT: {base.name} {np.degrees(start).round(2)} -> '
+                      f'{np.degrees(goal).round(2)} deg, {duration:.3f} s, corridor '
+                      f'{patient.hand_corridor:.3f} m: {err}', flush=True)
+        outcomes[outcome] += 1
+        if outcome == 'planned':
+            ms.append((time.perf_counter() - began) * 1e3)
+    late = sum(m > TIME_LIMIT * 1e3 for m in ms)
+    print(f'corridor sweep, seed {seed}, {count} requests: '
+          + ', '.join(f'{k} {v}' for k, v in outcomes.items())
+          + f'; planned p50 {_percentile(ms, 50):.1f} ms, p90 {_percentile(ms, 90):.1f} ms, '
+          f'p99 {_percentile(ms, 99):.1f} ms, slowest {max(ms, default=math.nan):.1f} ms, '
+          f'{late} over {TIME_LIMIT:g} s', flush=True)
+    return outcomes['not converged'] == 0
+
+
 def _print_detours(rows):
     """Print the detour report (issue 10) of the planned sweep requests by duration band."""
     print('detour report of the planned requests (max over the band; median in brackets):')
@@ -251,10 +293,14 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=10, help='seed of the random sweep')
     parser.add_argument('--cases', type=int, default=150, help='requests in the random sweep')
     parser.add_argument('--no-sweep', action='store_true', help='skip the random sweep')
+    parser.add_argument('--corridor-cases', type=int, default=60,
+                        help='random reaches with a hand corridor (0: none)')
     args = parser.parse_args(argv)
     _, ok = run_solvers(args.repeats, not args.no_gradient)
     if not args.no_sweep:
         ok &= run_sweep(args.seed, args.cases)[1]
+    if args.corridor_cases > 0:
+        ok &= run_corridor_sweep(args.seed, args.corridor_cases)
     if not args.no_ros:
         from rehab_traj_planner.ros import bench as bench_ros
         ok &= bool(bench_ros.main([]) in (0, None))
