@@ -14,7 +14,9 @@ from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_f
 from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.planning import reach_problem
 from rehab_traj_planner.solvers.fast import default_segments, InfeasibleError, solve_fast
+from rehab_traj_planner.solvers.limits import CorridorLimits, Limits, LinearLimits
 from rehab_traj_planner.solvers.problem import ReachProblem
+from rehab_traj_planner.solvers.spline import BAND, QuinticPath, split, uniform
 from scipy.integrate import solve_ivp
 
 ROM_SLACK = 1e-9   # rad: the convex hull holds the path inside exactly, up to round-off
@@ -332,3 +334,37 @@ def test_the_segments_where_the_hand_strays_from_its_corridor_are_found():
             expected.append(k)
     assert 0 < len(expected) < path.segments
     assert found.tolist() == expected
+
+
+@pytest.mark.parametrize('weights', ['all rows', 'a few rows'])
+def test_limit_rows_scatter_g_transpose_sigma_g_as_a_dense_product_does(weights):
+    # The corridor's lower rows mirror its upper ones and share their products, and rows
+    # of zero weight are skipped: checked against G^T diag(sigma) G built densely.
+    start, goal = np.array(POSTURES['S1']), np.array(POSTURES['T3'])
+    problem = problem_for(FLEXOR_TIGHTNESS, start, goal, 2.0, hand_corridor=0.15,
+                          max_excursion=math.radians(30.0))
+    path = QuinticPath(problem, split(uniform(8), {2, 5}, 4))
+    limits = Limits([LinearLimits(path), CorridorLimits(path)])
+    rng = np.random.default_rng(7)
+    x = path.free_of(np.linspace(start, goal, path.count)) + rng.normal(0.0, 0.01, 2 * path.free)
+    limits.linearize(x)
+    dense = np.zeros((len(limits), x.size))
+    row = 0
+    for part in limits.sets:
+        np.add.at(dense, (row + np.arange(len(part))[:, None], part.cols), part.coefs)
+        row += len(part)
+    sigma = rng.uniform(0.5, 2.0, len(limits))
+    if weights == 'a few rows':
+        sigma[rng.random(sigma.size) < 0.9] = 0.0
+    band = np.zeros((BAND + 1, x.size))
+    limits.add_weighted(band, sigma)
+    full = dense.T @ (sigma[:, None] * dense)
+    i, j = np.triu_indices(x.size)
+    inside = j - i <= BAND
+    assert np.allclose(band[BAND + i[inside] - j[inside], j[inside]], full[i[inside], j[inside]],
+                       rtol=1e-12, atol=1e-12 * np.abs(full).max())
+    assert np.all(full[i[~inside], j[~inside]] == 0.0)
+    y, dx = rng.normal(size=len(limits)), rng.normal(size=x.size)
+    assert np.allclose(limits.transpose(y), dense.T @ y)
+    assert np.allclose(limits.direction(dx), dense @ dx)
+
