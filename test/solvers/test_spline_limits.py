@@ -367,4 +367,3 @@ def test_limit_rows_scatter_g_transpose_sigma_g_as_a_dense_product_does(weights)
     y, dx = rng.normal(size=len(limits)), rng.normal(size=x.size)
     assert np.allclose(limits.transpose(y), dense.T @ y)
     assert np.allclose(limits.direction(dx), dense @ dx)
-
