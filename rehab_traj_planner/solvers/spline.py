@@ -33,12 +33,16 @@ def uniform(segments):
 
 def split(breaks, which, parts):
     """Return the breaks with each segment in ``which`` cut into ``parts`` equal ones."""
-    b = np.asarray(breaks)
-    out = [b[:1]]
-    for k in range(b.size - 1):
-        n = parts if k in which else 1
-        out.append(np.linspace(b[k], b[k + 1], n + 1)[1:])
-    return tuple(float(v) for v in np.concatenate(out))
+    b = np.asarray(breaks, dtype=float)
+    cuts = np.ones(b.size - 1, dtype=int)
+    cuts[[k for k in which if 0 <= k < cuts.size]] = parts
+    seg = np.repeat(np.arange(cuts.size), cuts)
+    step = np.arange(seg.size) - np.repeat(np.cumsum(cuts) - cuts, cuts) + 1.0
+    # As np.linspace(b[k], b[k + 1], n + 1)[1:] per segment, the end exactly b[k + 1].
+    inner = step * ((b[seg + 1] - b[seg]) / cuts[seg]) + b[seg]
+    ends = np.cumsum(cuts) - 1
+    inner[ends] = b[1:]
+    return tuple(float(v) for v in np.concatenate((b[:1], inner)))
 
 
 @functools.lru_cache(maxsize=64)
