@@ -35,6 +35,12 @@ def _solve_band(band, rhs):
     return step if info == 0 and np.all(np.isfinite(step)) else None
 
 
+def _to_boundary(v, dv, rows):
+    """Return the fraction to the boundary: the longest step <= 1 keeping 0.5 % of v > 0."""
+    shrink = rows & (dv < 0.0)
+    return min(1.0, 0.995 * np.min(-v[shrink] / dv[shrink])) if np.any(shrink) else 1.0
+
+
 def _shifted(band, rhs, shares, scale):
     """Solve with band's diagonal raised by each share of scale in turn."""
     top = max(scale, 1e-300)
@@ -98,11 +104,12 @@ class Solver:
 
     def _kinked(self, slope, value, cut):
         """
-        Tell whether the last step was cut and the decrease now predicted is under 1e3 tol.
+        Tell whether the last step was cut and the decrease now predicted is noise.
 
-        On a path riding l = l0 the quadratic model lacks the curvature of the
-        crossings to come; Newton then creeps by 1e-9 J per step, at the level
-        of the quadrature's error (see NOISE_FLOOR).
+        Noise is under min(NOISE_FLOOR, 1e3 tol) of J (_kink_share). On a path
+        riding l = l0 the quadratic model lacks the curvature of the crossings
+        to come; Newton then creeps by 1e-9 J per step, at the level of the
+        quadrature's error (see NOISE_FLOOR).
         """
         return cut and -slope <= self._kink_share() * value
 
@@ -213,15 +220,12 @@ class Solver:
                 continue
             # Simple bounds keep 0.5 % of their slack variable by variable, so a long
             # stretch of the path can come to a bound in one step; other rows cut the step.
-            shrink = (ds < 0.0) & general
-            alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) else 1.0
+            alpha = _to_boundary(s, ds, general)
             # Cut short by the linearised corridor, whose edge curves away from the step:
             # take the step the other rows allow and pull it back inside (project).
             projecting = self.project is not None and alpha < JAMMED
             if projecting:
-                shrink &= ~curved
-                alpha = min(1.0, 0.995 * np.min(-s[shrink] / ds[shrink])) if np.any(shrink) \
-                    else 1.0
+                alpha = _to_boundary(s, ds, general & ~curved)
             phi = value - mu * np.sum(np.log(s))
             # At the quadrature's noise floor the merit cannot fall any more: done.
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
@@ -246,9 +250,7 @@ class Solver:
                 if alpha < 1e-10:
                     return x, value, False, 'line search failed'
             dlam = mu / s - lam - sigma * ds
-            neg = dlam < 0.0
-            alpha_d = min(1.0, 0.995 * np.min(-lam[neg] / dlam[neg])) if np.any(neg) else 1.0
-            lam = lam + alpha_d * dlam
+            lam = lam + _to_boundary(lam, dlam, True) * dlam
             x, s, cut = trial, s_trial, alpha < longest
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
