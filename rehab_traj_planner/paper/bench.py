@@ -7,8 +7,7 @@ solution and the goal error of re-integrating the dynamics under the plan's
 torque; then a random sweep of the planning domain (issue 10: starts and goals
 anywhere in the range, 0.05-20 s, any muscle profile) by profile and duration
 band; then random reaches with a hand corridor; then the ROS service
-round-trip. Targets are checked and reported, not
-asserted in tests.
+round-trip. Targets are checked and reported, not asserted in tests.
 """
 
 import argparse
@@ -216,7 +215,7 @@ def run_sweep(seed, count):
 
 def run_corridor_sweep(seed, count):
     """
-    Plan random reaches with a hand corridor; print the outcome and times; return all planned.
+    Plan random reaches with a hand corridor; print outcomes and times; True if all converged.
 
     Corridors of 0.02-0.3 m, durations 0.3-6 s, the shipped profiles by turns,
     starts and goals anywhere in the range. A refusal naming the corridor says

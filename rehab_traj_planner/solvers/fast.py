@@ -224,7 +224,7 @@ class _Attempt:
         """Return x pulled back WARM_MARGIN into the corridor by phase one, else None."""
         if not self.plain.strict(x):
             return None
-        return _phase_one(self, x, WARM_MARGIN, (None, 0.0), iterations, self._warm_violation)
+        return _phase_one(self, self._warm_violation, x, (None, 0.0), iterations)
 
     @functools.cached_property
     def anchor(self):
@@ -308,16 +308,14 @@ class _CorridorViolation:
         return value, grad, hess, lambda: hess
 
 
-def _phase_one(attempt, start, margin, shares, iterations=PHASE_ONE_ITERATIONS,
-               violation=None):
+def _phase_one(attempt, violation, start, shares, iterations=PHASE_ONE_ITERATIONS):
     """
-    Minimise the corridor violation from start, within the box and speed rows.
+    Minimise a _CorridorViolation from start, within the box and speed rows.
 
-    Done once inside by half of margin (a share of the radius); then moved off
-    the bounds phase one may have pressed on by the first of ``shares`` that
-    leaves it strictly inside every limit (see _first_inside), else None.
+    Done once inside by half of its margin; then moved off the bounds phase
+    one may have pressed on by the first of ``shares`` that leaves it strictly
+    inside every limit (see _first_inside), else None.
     """
-    violation = _CorridorViolation(attempt.path, margin) if violation is None else violation
     search = Solver(violation, attempt.plain, None, 1e-12, iterations)
     # Inside by half the margin (so inside the corridor) and strictly inside the rest.
     search.joined = lambda x: (violation.worst(x) >= 0.5 * violation.margin
@@ -339,7 +337,7 @@ def _into_corridor(attempt):
         start = _first_inside(plain, path, make(path), (0.05, 0.01, 0.0))
         if start is None:
             continue
-        x = _phase_one(attempt, start, PHASE_ONE_MARGIN, (0.02, 0.01, 0.005, 0.0))
+        x = _phase_one(attempt, _CorridorViolation(path), start, (0.02, 0.01, 0.005, 0.0))
         if x is not None:
             return x
     return None

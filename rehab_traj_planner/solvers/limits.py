@@ -47,9 +47,9 @@ class _Rows:
         if self.paired:
             half = len(self) // 2
             sigma = sigma[:half] + sigma[half:]
-        cols = self.cols[:sigma.size]
         if getattr(self, '_pattern', None) is None:
             # The columns never change: where each product lands, once.
+            cols = self.cols[:sigma.size]
             a, b = np.triu_indices(cols.shape[1])
             repeat = (cols[:, a] == cols[:, b]) & (a != b)[None, :]
             flat = (BAND + cols[:, a] - cols[:, b]) * self.size + cols[:, b]
@@ -177,8 +177,7 @@ class CorridorLimits(_Rows):
         problem = path.problem
         self.path, self.size = path, 2 * path.free
         self.radius = problem.hand_corridor
-        self.line = start_goal_line(problem.arm, problem.start, problem.goal)
-        self.normal = self.line[1]
+        self.line = start_goal_line(problem.arm, problem.start, problem.goal)   # origin, normal
         n = path.segments
         # As densely in time on cut segments as on the others: fewer per segment, 2 at least.
         counts = np.maximum(2, np.round(CORRIDOR_CHECKS * path.h / path.h.max())).astype(int)
@@ -209,7 +208,7 @@ class CorridorLimits(_Rows):
     def linearize(self, x):
         """dd/dP_local = n^T J_hand(q) B."""
         q, _ = self._distance(x)
-        grad = np.einsum('i,nij->nj', self.normal, jacobian(self.path.problem.arm, q))
+        grad = np.einsum('i,nij->nj', self.line[1], jacobian(self.path.problem.arm, q))
         local = (self.basis[:, :, None] * grad[:, None, :]).reshape(-1, LOCAL) * self._inside
         self.coefs = np.concatenate((local, -local))
 
