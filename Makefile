@@ -30,6 +30,8 @@ BAG ?=
 
 # Config files are installed as data_files, so a new/changed one re-runs the install.
 CONFIG_FILES := $(shell find config -type f 2>/dev/null)
+# The compiled kernels are built by the (editable) install.
+KERNELS := $(wildcard rehab_traj_planner/*/*.c)
 
 # ROS 2 Jazzy: keep discovery on this host, and use the middleware the venv ships.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
@@ -48,6 +50,7 @@ venv .venv: $(STAMP)
 # Note: editable installs do not copy data_files (package.xml, resource marker, config/)
 # into .venv/share; colcon build / a regular `pip install .` do.
 $(STAMP): requirements.txt constraints.txt build-constraints.txt setup.py setup.cfg package.xml \
+	  $(KERNELS) \
 	  $(CONFIG_FILES)
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q -r requirements.txt -c constraints.txt

@@ -10,6 +10,9 @@
   <maintainer email="dev@rehab-traj-planner.local">rehab_traj_planner developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the compiled torque-cost kernel (solvers/_torque_kernel.c) -->
+  <build_depend>python3-dev</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -1,7 +1,7 @@
 from glob import glob
 import os
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = 'rehab_traj_planner'
 
@@ -25,8 +25,12 @@ setup(
             ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
     ] + config_data_files(),
+    # The node loop of the spline torque cost, compiled: solvers/_torque_kernel.c.
+    ext_modules=[Extension('rehab_traj_planner.solvers._torque_kernel',
+                           ['rehab_traj_planner/solvers/_torque_kernel.c'],
+                           extra_compile_args=['-O2', '-std=c99'])],
     install_requires=['setuptools'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='rehab_traj_planner developers',
     maintainer_email='dev@rehab-traj-planner.local',
     description='Patient-specific minimum-torque reaching trajectory planner '

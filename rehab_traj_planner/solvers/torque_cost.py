@@ -9,17 +9,18 @@ exactly; the exact Hessian carries the moving split points' term.
 """
 
 import numpy as np
-from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, \
-    inverse_dynamics_partials
-from rehab_traj_planner.model.muscles import passive_force
+from rehab_traj_planner.model.muscles import force_scales, passive_force
+from rehab_traj_planner.solvers._torque_kernel import accumulate
 from rehab_traj_planner.solvers.spline import BAND, gauss, LOCAL, WIDTH, windows
 
 NODES = 5                 # Gauss nodes per segment (or per piece); 4 would err by 1e-6 in J
 CROSSING_SAMPLES = 9      # samples per segment that bracket the l = l0 crossings
+VALUE, EXACT, GAUSS_NEWTON = 0, 1, 2   # what the compiled node loop adds up
+_EMPTY = np.empty(0)
 
 
 class _Band:
-    """Scatter local (b, 12, 12) blocks and (b, 12) vectors into banded global form."""
+    """Scatter local (b, 12, 12) blocks into LAPACK upper band storage."""
 
     def __init__(self, size):
         self.size = size
@@ -27,23 +28,23 @@ class _Band:
         self._a, self._b = a, b
         self._row = (BAND + a - b) * size + b     # flat offset of (a, b) at segment 0
 
-    def vector(self, seg, local):
-        idx = 2 * seg[:, None] + np.arange(LOCAL)
-        return np.bincount(idx.ravel(), local.ravel(), minlength=self.size)
-
     def matrix(self, seg, blocks):
         idx = self._row + 2 * seg[:, None]
         return np.bincount(idx.ravel(), blocks[:, self._a, self._b].ravel(),
                            minlength=(BAND + 1) * self.size).reshape(BAND + 1, self.size)
 
 
-def _lift(basis):
-    """Return L with z = (q1, q2, qd1, qd2, qdd1, qdd2) = L P_local: (n, 6, 12)."""
-    b = np.stack(basis, axis=1)                                   # (n, 3 orders, 6 points)
-    out = np.zeros((b.shape[0], 3, 2, WIDTH, 2))
-    out[:, :, 0, :, 0] = b
-    out[:, :, 1, :, 1] = b
-    return out.reshape(-1, 6, LOCAL)
+def _kernel_model(problem):
+    """Pack the arm (alpha, beta, delta, B) and the muscles' eq. (12) rows for the kernel."""
+    arm = problem.arm
+    packed_arm = np.array([arm.alpha, arm.beta, arm.delta, *arm.damping_matrix.ravel()])
+    if not problem.muscles_active:
+        return packed_arm, np.empty(0)
+    mus = problem.muscles
+    gain, rate = force_scales(mus.l0, mus.f0, mus.k_sh)
+    rows = np.column_stack((mus.jacobian, mus.offset, mus.l0,
+                            np.broadcast_to(gain, mus.l0.shape), rate))
+    return packed_arm, np.ascontiguousarray(rows, dtype=float)
 
 
 class _Blocks:
@@ -51,18 +52,10 @@ class _Blocks:
 
     def __init__(self, seg, w, basis):
         self.seg = seg                                            # (b,)
-        self.node_seg = np.repeat(seg, NODES)
+        self.node_seg = np.ascontiguousarray(np.repeat(seg, NODES), dtype=np.int64)
         self.w = w                                                # (b * NODES,)
-        self.basis = basis                                        # d^m B/dt^m at the nodes
-        self.lift = _lift(basis)
-        self.stacked = None    # set on the whole path: values by segment windows
-
-    def values(self, path, p):
-        """Return q, qd, qdd at the nodes."""
-        if self.stacked is not None:
-            z = path.values_everywhere(p, self.stacked, 3)
-            return z[:, 0], z[:, 1], z[:, 2]
-        return path.values(p, self.node_seg, self.basis)
+        # d^m B/dt^m at the nodes, m = 0, 1, 2: (b * NODES, 3, 6)
+        self.kernel_basis = np.ascontiguousarray(np.stack(basis, axis=1))
 
 
 _NO_CROSSINGS = (np.empty(0, dtype=int), np.empty(0), np.empty(0, dtype=int))
@@ -77,7 +70,6 @@ class _Nodes:
         self.xg, self.wg = gauss(NODES)
         self.whole = _Blocks(np.arange(n), (path.h[:, None] * self.wg).ravel(),
                              path.basis_everywhere(tuple(self.xg)))
-        self.whole.stacked = np.stack(self.whole.basis, axis=1).reshape(n, NODES * 3, WIDTH)
         self.active = path.problem.muscles_active
         if self.active:
             rows = path.problem.muscles.crossing_coefficients()              # (k, 3)
@@ -173,81 +165,50 @@ def _crossing_blocks(muscles, kink, cross, position_basis, qd, tau):
     return scale[:, None, None] * dl[:, :, None] * dl[:, None, :]
 
 
-def _project(lift, hz):
-    """Return sum over each block's nodes of L^T Hz L: (b, 12, 12) from (n, 6, 6)."""
-    t = (hz @ lift).reshape(-1, NODES * 6, LOCAL)
-    return np.swapaxes(lift.reshape(-1, NODES * 6, LOCAL), 1, 2) @ t
-
-
 class TorqueCost:
     """J = int tau^T tau dt (eq. 22) over a QuinticPath, with exact derivatives."""
 
     def __init__(self, path):
         self.path = path
         self.quadrature = _Nodes(path)
-        self.band = _Band(2 * path.count)
+        self.size = 2 * path.count
+        self.band = _Band(self.size)
         problem = path.problem
         self.arm, self.muscles = problem.arm, problem.muscles
         lo = 2 * path.fixed
-        self.free = slice(lo, 2 * path.count - lo)
+        self.free = slice(lo, self.size - lo)
+        self.model = _kernel_model(problem)
         if problem.muscles_active:
             mus = problem.muscles
             self.kink = passive_force(mus.l0, mus.l0, mus.f0, mus.k_sh)[1]   # dF/dl at l0+
+
+    def _accumulate(self, mode, p, blocks):
+        """Run the compiled node loop over the blocks: J, gradient and Hessian (bands)."""
+        grad = np.zeros(self.size) if mode != VALUE else _EMPTY
+        hess = np.zeros((BAND + 1, self.size)) if mode != VALUE else _EMPTY
+        cost = 0.0
+        for blk, w in blocks:
+            cost += accumulate(mode, *self.model, p, blk.node_seg, w, blk.kernel_basis,
+                               grad, hess)
+        return cost, grad, hess
 
     def __call__(self, x, order=2):
         """
         Return J and, for order 2, the gradient, the exact Hessian and Gauss-Newton (bands).
 
         Gauss-Newton is a callable, evaluated only if the Hessian is not positive definite.
-        All nodes (and the crossings, at weight 0) go through eq. (3) in one batch.
         """
-        path = self.path
-        p = path.full(x)
+        p = self.path.full(x)
         blocks, cross, cross_basis = self.quadrature.blocks(p, order > 0)
-        values = [blk.values(path, p) for blk, _ in blocks]
-        weights = [w for _, w in blocks]
-        crossings = cross[0].size if order else 0
-        if crossings:
-            values.append(path.values(p, cross[0], cross_basis))
-            weights.append(np.zeros(crossings))
-        if len(values) > 1:
-            q, qd, qdd = (np.concatenate(v) for v in zip(*values))
-            w = np.concatenate(weights)
-        else:
-            (q, qd, qdd), w = values[0], weights[0]
         if order == 0:
+            return self._accumulate(VALUE, p, blocks)[0], None, None, None
+        cost, grad, hess = self._accumulate(EXACT, p, blocks)
+        if cross[0].size:
+            q, qd, qdd = self.path.values(p, cross[0], cross_basis)
             tau = self.path.problem.torque(q, qd, qdd)
-            return float(np.vdot(w[:, None] * tau, tau)), None, None, None
-        tau, dq, dqd, mass = inverse_dynamics_partials(self.arm, q, qd, qdd, self.muscles)
-        wtau = w[:, None] * tau
-        cost = float(np.vdot(wtau, tau))
-        dz = np.concatenate((dq, dqd, mass), axis=2)                  # d tau / dz, (n, 2, 6)
-        gz = 2.0 * (wtau[:, None, :] @ dz)[:, 0]                      # dJ/dz per node
-        gnz = 2.0 * w[:, None, None] * (dz.transpose(0, 2, 1) @ dz)
-        # Second-order term sum_i w tau_i d2 tau_i/dz2 of eq. (3).
-        hz = gnz + 2.0 * inverse_dynamics_curvature(self.arm, q, qd, qdd, wtau, self.muscles)
-        local, hblocks, ends = [], [], 0
-        for blk, _ in blocks:
-            part = slice(ends, ends + blk.w.size)
-            ends += blk.w.size
-            lift = blk.lift.reshape(-1, NODES * 6, LOCAL)
-            local.append((lift.transpose(0, 2, 1) @ gz[part].reshape(-1, NODES * 6, 1))[:, :, 0])
-            hblocks.append(_project(blk.lift, hz[part]))
-        seg = blocks[0][0].seg if len(blocks) == 1 else \
-            np.concatenate([blk.seg for blk, _ in blocks])
-        grad = self.band.vector(seg, local[0] if len(local) == 1 else np.concatenate(local))
-        hseg = [seg]
-        if crossings:
-            hseg.append(cross[0])
-            hblocks.append(_crossing_blocks(self.muscles, self.kink, cross, cross_basis[0],
-                                            qd[-crossings:], tau[-crossings:]))
-        hess = self.band.matrix(np.concatenate(hseg) if crossings else seg,
-                                np.concatenate(hblocks) if len(hblocks) > 1 else hblocks[0])
+            hess += self.band.matrix(cross[0], _crossing_blocks(
+                self.muscles, self.kink, cross, cross_basis[0], qd, tau))
 
         def gauss_newton():
-            gn, ends = [], 0
-            for blk, _ in blocks:
-                gn.append(_project(blk.lift, gnz[ends:ends + blk.w.size]))
-                ends += blk.w.size
-            return self.band.matrix(seg, np.concatenate(gn))[:, self.free]
+            return self._accumulate(GAUSS_NEWTON, p, blocks)[2][:, self.free]
         return cost, grad[self.free], hess[:, self.free], gauss_newton
