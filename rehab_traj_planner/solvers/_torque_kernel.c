@@ -1,12 +1,16 @@
 /*
- * J = sum_n w_n tau_n^T tau_n (eq. 22 by quadrature) and its banded derivatives over a
- * quintic B-spline, node by node in one pass: the compiled form of
- * solvers.torque_cost's sum of model.dynamics.inverse_dynamics_partials and
- * inverse_dynamics_curvature (eqs. 3-9, 12), which test/solvers checks it against.
+ * J = int tau^T tau dt (eq. 22) over a quintic B-spline and its banded derivatives, in
+ * one pass over the segments: the compiled core of solvers.torque_cost.
  *
- * Variables are the interleaved control points 2 i + j (point i, joint j); a node
- * on segment s depends on points s .. s + 5 only, the 12 local variables. The
- * Hessian is returned in LAPACK upper band storage, BAND = 11 superdiagonals.
+ * Per segment: the l = l0 crossings of the muscles (the kink of eq. 12), Gauss-Legendre
+ * nodes on the whole segment or on each piece between crossings, eq. (3) with its
+ * partials and curvature at each node (as model.dynamics.inverse_dynamics_partials and
+ * inverse_dynamics_curvature, which test/solvers checks this against), and the Hessian
+ * term of the moving split points at each crossing.
+ *
+ * Variables are the interleaved control points 2 i + j (point i, joint j); a node on
+ * segment s depends on points s .. s + 5 only, the 12 local variables. The Hessian is
+ * returned in LAPACK upper band storage, BAND = 11 superdiagonals.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -18,6 +22,8 @@
 #define BAND 11
 #define ORDERS 3
 #define MAX_MUSCLES 16
+#define SAMPLES 9                            /* samples per segment bracketing crossings */
+#define MAX_CROSSINGS (MAX_MUSCLES * (SAMPLES - 1))
 
 enum { VALUE = 0, EXACT = 1, GAUSS_NEWTON = 2 };
 
@@ -139,112 +145,310 @@ read_model(Py_buffer *arm_buf, Py_buffer *mus_buf, Arm *arm, Muscles *mus)
     return 0;
 }
 
+/* d^m B_{s+a} / dt^m at local x, m = 0, 1, 2, from the power coefficients c[a][power]. */
+static void
+basis_at(const double *c, double h, double x, double out[ORDERS][WIDTH])
+{
+    double xp[WIDTH];
+    xp[0] = 1.0;
+    for (int k = 1; k < WIDTH; k++)
+        xp[k] = xp[k - 1] * x;
+    for (int a = 0; a < WIDTH; a++) {
+        const double *ca = c + a * WIDTH;
+        double v = 0.0, d1 = 0.0, d2 = 0.0;
+        for (int k = 0; k < WIDTH; k++)
+            v += ca[k] * xp[k];
+        for (int k = 1; k < WIDTH; k++)
+            d1 += k * ca[k] * xp[k - 1];
+        for (int k = 2; k < WIDTH; k++)
+            d2 += k * (k - 1) * ca[k] * xp[k - 2];
+        out[0][a] = v;
+        out[1][a] = d1 / h;
+        out[2][a] = d2 / (h * h);
+    }
+}
+
+/* q, qd, qdd at a node: z_{2o+j} = sum_a B_o,a P_{s+a, j}. */
+static void
+node_state(const double bas[ORDERS][WIDTH], const double *loc, double z[6])
+{
+    for (int o = 0; o < ORDERS; o++) {
+        z[2 * o] = 0.0;
+        z[2 * o + 1] = 0.0;
+        for (int a = 0; a < WIDTH; a++) {
+            z[2 * o] += bas[o][a] * loc[2 * a];
+            z[2 * o + 1] += bas[o][a] * loc[2 * a + 1];
+        }
+    }
+}
+
+/*
+ * The l = l0 crossings on one segment, sorted by x: l - l0 is a quintic in x with
+ * control values g_a; by the convex hull it can change sign only where they do. Bracket
+ * at SAMPLES, then Newton from the secant, kept in the bracket (1e-2 ... 1e-16).
+ */
+static int
+segment_crossings(const Muscles *mus, const double *loc, const double *c, double xs[],
+                  int ms[])
+{
+    int count = 0;
+    for (int m = 0; m < mus->count; m++) {
+        const double *j = mus->lever[m];
+        double g[WIDTH], lo = INFINITY, hi = -INFINITY;
+        for (int a = 0; a < WIDTH; a++) {
+            g[a] = j[0] * loc[2 * a] + j[1] * loc[2 * a + 1] + mus->offset[m] - mus->l0[m];
+            lo = g[a] < lo ? g[a] : lo;
+            hi = g[a] > hi ? g[a] : hi;
+        }
+        if (!(lo < 0.0 && hi > 0.0))
+            continue;
+        double poly[WIDTH] = {0.0}, value[SAMPLES];
+        for (int a = 0; a < WIDTH; a++)
+            for (int k = 0; k < WIDTH; k++)
+                poly[k] += g[a] * c[a * WIDTH + k];
+        for (int i = 0; i < SAMPLES; i++) {
+            const double x = i / (SAMPLES - 1.0);
+            double v = 0.0;
+            for (int k = WIDTH - 1; k >= 0; k--)
+                v = v * x + poly[k];
+            value[i] = v;
+        }
+        for (int i = 0; i + 1 < SAMPLES; i++) {
+            if (!(value[i] * value[i + 1] < 0.0))
+                continue;
+            const double a0 = i / (SAMPLES - 1.0), a1 = (i + 1) / (SAMPLES - 1.0);
+            double root = a0 - value[i] * (a1 - a0) / (value[i + 1] - value[i]);
+            for (int it = 0; it < 3; it++) {
+                double v = 0.0, slope = 0.0;
+                for (int k = WIDTH - 1; k >= 0; k--) {
+                    slope = slope * root + v;
+                    v = v * root + poly[k];
+                }
+                root -= v / (slope == 0.0 ? 1.0 : slope);
+                root = root < a0 ? a0 : (root > a1 ? a1 : root);
+            }
+            int at = count++;              /* insertion, sorted by x */
+            while (at > 0 && xs[at - 1] > root) {
+                xs[at] = xs[at - 1];
+                ms[at] = ms[at - 1];
+                at--;
+            }
+            xs[at] = root;
+            ms[at] = m;
+        }
+    }
+    return count;
+}
+
+/* Add one node's w tau^T tau to J and, by mode, its derivatives on segment s. */
+static double
+add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH],
+         const double *loc, double w, Py_ssize_t s, Py_ssize_t size, double *grad,
+         double *hess)
+{
+    double z[6], tau[2], d[2][6], second[MAX_MUSCLES];
+    node_state(bas, loc, z);
+    torque(arm, mus, z, tau, mode == VALUE ? NULL : d, second);
+    const double cost = w * (tau[0] * tau[0] + tau[1] * tau[1]);
+    if (mode == VALUE)
+        return cost;
+    /* dJ/dz = 2 w tau^T d, d2J/dz2 = 2 w (d^T d + sum_i tau_i d2 tau_i/dz2) */
+    double h[6][6];
+    for (int a = 0; a < 6; a++)
+        for (int b = 0; b < 6; b++)
+            h[a][b] = 2.0 * w * (d[0][a] * d[0][b] + d[1][a] * d[1][b]);
+    if (mode == EXACT) {
+        const double lam[2] = {2.0 * w * tau[0], 2.0 * w * tau[1]};
+        add_curvature(arm, mus, z, lam, second, h);
+        double gz[6];
+        for (int a = 0; a < 6; a++)
+            gz[a] = 2.0 * w * (tau[0] * d[0][a] + tau[1] * d[1][a]);
+        for (int a = 0; a < WIDTH; a++)          /* the local gradient L^T gz */
+            for (int j = 0; j < 2; j++) {
+                double g = 0.0;
+                for (int o = 0; o < ORDERS; o++)
+                    g += bas[o][a] * gz[2 * o + j];
+                grad[2 * (s + a) + j] += g;
+            }
+    }
+    /* L^T h L: t = h L (6 x 12), then the upper triangle of L^T t into the band */
+    double t[6][LOCAL];
+    for (int r = 0; r < 6; r++)
+        for (int a = 0; a < WIDTH; a++)
+            for (int j = 0; j < 2; j++) {
+                double v = 0.0;
+                for (int o = 0; o < ORDERS; o++)
+                    v += h[r][2 * o + j] * bas[o][a];
+                t[r][2 * a + j] = v;
+            }
+    for (int a = 0; a < WIDTH; a++)
+        for (int j = 0; j < 2; j++) {
+            const int row = 2 * a + j;
+            for (int col = row; col < LOCAL; col++) {
+                double v = 0.0;
+                for (int o = 0; o < ORDERS; o++)
+                    v += bas[o][a] * t[2 * o + j][col];
+                hess[(BAND + row - col) * size + 2 * s + col] += v;
+            }
+        }
+    return cost;
+}
+
+/*
+ * The split points' Hessian term at a crossing of muscle m: d tau / dP jumps by
+ * k D_m^T (D_m B) with k = dF/dl at l0+ (eq. 12), and the crossing moves by
+ * dt_s/dP = -(D_m B) / (dl/dt).
+ */
+static void
+add_crossing(const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH],
+             const double *loc, int m, Py_ssize_t s, Py_ssize_t size, double *hess)
+{
+    double z[6], tau[2], dl[LOCAL];
+    node_state(bas, loc, z);
+    torque(arm, mus, z, tau, NULL, NULL);
+    const double *j = mus->lever[m];
+    const double rate = fabs(j[0] * z[2] + j[1] * z[3]);
+    if (rate == 0.0)
+        return;
+    const double kink = mus->gain[m] * mus->rate[m];
+    const double scale = 2.0 * kink * (tau[0] * j[0] + tau[1] * j[1]) / rate;
+    for (int a = 0; a < WIDTH; a++) {
+        dl[2 * a] = bas[0][a] * j[0];
+        dl[2 * a + 1] = bas[0][a] * j[1];
+    }
+    for (int row = 0; row < LOCAL; row++)
+        for (int col = row; col < LOCAL; col++)
+            hess[(BAND + row - col) * size + 2 * s + col] += scale * dl[row] * dl[col];
+}
+
+typedef struct {
+    int mode, nodes;
+    Arm arm;
+    Muscles mus;
+    Py_buffer bufs[9];
+    int held;
+    Py_ssize_t size, segments;
+} Call;
+
+static void
+release(Call *call)
+{
+    for (int i = 0; i < call->held; i++)
+        PyBuffer_Release(&call->bufs[i]);
+}
+
 static PyObject *
 accumulate(PyObject *Py_UNUSED(self), PyObject *args)
 {
-    int mode;
-    Py_buffer arm_buf, mus_buf, p_buf, seg_buf, w_buf, basis_buf, grad_buf, hess_buf;
-    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*w*w*", &mode, &arm_buf, &mus_buf, &p_buf,
-                          &seg_buf, &w_buf, &basis_buf, &grad_buf, &hess_buf))
+    Call call = {0};
+    Py_buffer *b = call.bufs;
+    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*w*w*", &call.mode, &b[0], &b[1], &b[2], &b[3],
+                          &b[4], &b[5], &b[6], &b[7]))
         return NULL;
+    call.held = 8;
+    /* arm, muscles, p (N + 5, 2), coef (N, 6, 6), h (N), gauss (x then w), grad, hess */
     PyObject *result = NULL;
-    Arm arm;
-    Muscles mus;
-    const Py_ssize_t size = p_buf.len / (Py_ssize_t)sizeof(double);   /* 2 x points */
-    const Py_ssize_t n = w_buf.len / (Py_ssize_t)sizeof(double);
-    if (read_model(&arm_buf, &mus_buf, &arm, &mus) < 0)
+    if (read_model(&b[0], &b[1], &call.arm, &call.mus) < 0)
         goto done;
-    if (mode < VALUE || mode > GAUSS_NEWTON || size % 2 != 0
-        || seg_buf.len != n * (Py_ssize_t)sizeof(long long)
-        || basis_buf.len != n * ORDERS * WIDTH * (Py_ssize_t)sizeof(double)
-        || (mode != VALUE && (grad_buf.len != size * (Py_ssize_t)sizeof(double)
-                              || hess_buf.len != (BAND + 1) * size * (Py_ssize_t)sizeof(double)))) {
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
+    const Py_ssize_t size = b[2].len / dsz, segments = b[4].len / dsz;
+    const int nodes = (int)(b[5].len / (2 * dsz));
+    if (call.mode < VALUE || call.mode > GAUSS_NEWTON || size != 2 * (segments + WIDTH - 1)
+        || b[3].len != segments * WIDTH * WIDTH * dsz || nodes < 1
+        || b[5].len != 2 * nodes * dsz
+        || (call.mode != VALUE && (b[6].len != size * dsz
+                                   || b[7].len != (BAND + 1) * size * dsz))) {
         PyErr_SetString(PyExc_ValueError, "accumulate: inconsistent sizes");
         goto done;
     }
-    const double *p = p_buf.buf, *w = w_buf.buf, *basis = basis_buf.buf;
-    const long long *seg = seg_buf.buf;
-    double *grad = grad_buf.buf, *hess = hess_buf.buf;
-    double cost = 0.0;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        const long long s = seg[i];
-        if (s < 0 || 2 * (s + WIDTH) > size) {
-            PyErr_SetString(PyExc_ValueError, "accumulate: segment out of range");
-            goto done;
-        }
-        if (w[i] == 0.0)
-            continue;
-        const double *bas = basis + i * ORDERS * WIDTH, *loc = p + 2 * s;
-        double z[6] = {0.0}, tau[2], d[2][6], second[MAX_MUSCLES];
-        for (int o = 0; o < ORDERS; o++)
-            for (int a = 0; a < WIDTH; a++) {
-                z[2 * o] += bas[o * WIDTH + a] * loc[2 * a];
-                z[2 * o + 1] += bas[o * WIDTH + a] * loc[2 * a + 1];
+    const double *p = b[2].buf, *coef = b[3].buf, *hs = b[4].buf, *xg = b[5].buf;
+    const double *wg = xg + nodes;
+    double *grad = b[6].buf, *hess = b[7].buf;
+    const int mode = call.mode;
+    double cost = 0.0, xs[MAX_CROSSINGS + 2], bas[ORDERS][WIDTH];
+    int ms[MAX_CROSSINGS];
+    for (Py_ssize_t s = 0; s < segments; s++) {
+        const double *loc = p + 2 * s, *c = coef + s * WIDTH * WIDTH, h = hs[s];
+        /* Gauss nodes on the whole segment, or on each piece between crossings */
+        const int crossings = segment_crossings(&call.mus, loc, c, xs + 1, ms);
+        xs[0] = 0.0;
+        xs[crossings + 1] = 1.0;
+        for (int k = 0; k <= crossings; k++) {
+            const double lo = xs[k], width = xs[k + 1] - xs[k];
+            if (width < 1e-12)
+                continue;
+            for (int i = 0; i < nodes; i++) {
+                basis_at(c, h, lo + width * xg[i], bas);
+                cost += add_node(mode, &call.arm, &call.mus, (const double (*)[WIDTH])bas,
+                                 loc, width * h * wg[i], s, size, grad, hess);
             }
-        torque(&arm, &mus, z, tau, mode == VALUE ? NULL : d, second);
-        cost += w[i] * (tau[0] * tau[0] + tau[1] * tau[1]);
-        if (mode == VALUE)
-            continue;
-        /* dJ/dz = 2 w tau^T d, d2J/dz2 = 2 w (d^T d + sum_i tau_i d2 tau_i/dz2) */
-        double h[6][6];
-        for (int a = 0; a < 6; a++)
-            for (int b = 0; b < 6; b++)
-                h[a][b] = 2.0 * w[i] * (d[0][a] * d[0][b] + d[1][a] * d[1][b]);
-        if (mode == EXACT) {
-            const double lam[2] = {2.0 * w[i] * tau[0], 2.0 * w[i] * tau[1]};
-            add_curvature(&arm, &mus, z, lam, second, h);
-            double gz[6];
-            for (int a = 0; a < 6; a++)
-                gz[a] = 2.0 * w[i] * (tau[0] * d[0][a] + tau[1] * d[1][a]);
-            /* z_{2o+j} = sum_a B_o,a P_{s+a, j}: local gradient L^T gz */
-            for (int a = 0; a < WIDTH; a++)
-                for (int j = 0; j < 2; j++) {
-                    double g = 0.0;
-                    for (int o = 0; o < ORDERS; o++)
-                        g += bas[o * WIDTH + a] * gz[2 * o + j];
-                    grad[2 * (s + a) + j] += g;
-                }
         }
-        /* L^T h L: t = h L (6 x 12), then the upper triangle of L^T t into the band */
-        double t[6][LOCAL];
-        for (int r = 0; r < 6; r++)
-            for (int a = 0; a < WIDTH; a++)
-                for (int j = 0; j < 2; j++) {
-                    double v = 0.0;
-                    for (int o = 0; o < ORDERS; o++)
-                        v += h[r][2 * o + j] * bas[o * WIDTH + a];
-                    t[r][2 * a + j] = v;
-                }
-        const Py_ssize_t base = 2 * s;
-        for (int a = 0; a < WIDTH; a++)
-            for (int j = 0; j < 2; j++) {
-                const int row = 2 * a + j;
-                for (int col = row; col < LOCAL; col++) {
-                    double v = 0.0;
-                    for (int o = 0; o < ORDERS; o++)
-                        v += bas[o * WIDTH + a] * t[2 * o + j][col];
-                    hess[(BAND + row - col) * size + base + col] += v;
-                }
+        if (mode == EXACT)
+            for (int k = 0; k < crossings; k++) {
+                basis_at(c, h, xs[k + 1], bas);
+                add_crossing(&call.arm, &call.mus, (const double (*)[WIDTH])bas, loc, ms[k], s,
+                             size, hess);
             }
     }
     result = PyFloat_FromDouble(cost);
 done:
-    PyBuffer_Release(&arm_buf);
-    PyBuffer_Release(&mus_buf);
-    PyBuffer_Release(&p_buf);
-    PyBuffer_Release(&seg_buf);
-    PyBuffer_Release(&w_buf);
-    PyBuffer_Release(&basis_buf);
-    PyBuffer_Release(&grad_buf);
-    PyBuffer_Release(&hess_buf);
+    release(&call);
+    return result;
+}
+
+static PyObject *
+crossings(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Call call = {0};
+    Py_buffer *b = call.bufs;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*w*w*", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5]))
+        return NULL;
+    call.held = 6;
+    /* muscles, p, coef, then out: segment (int64), x, muscle (int64), each N x MAX_CROSSINGS */
+    PyObject *result = NULL;
+    Py_buffer none = {0};
+    double zero[7] = {0.0};
+    none.buf = zero;
+    none.len = sizeof(zero);
+    if (read_model(&none, &b[0], &call.arm, &call.mus) < 0)
+        goto done;
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
+    const Py_ssize_t size = b[1].len / dsz, segments = b[2].len / (WIDTH * WIDTH * dsz);
+    const Py_ssize_t cap = segments * MAX_CROSSINGS;
+    if (size != 2 * (segments + WIDTH - 1) || b[3].len != cap * (Py_ssize_t)sizeof(long long)
+        || b[4].len != cap * dsz || b[5].len != cap * (Py_ssize_t)sizeof(long long)) {
+        PyErr_SetString(PyExc_ValueError, "crossings: inconsistent sizes");
+        goto done;
+    }
+    const double *p = b[1].buf, *coef = b[2].buf;
+    long long *seg_out = b[3].buf, *muscle_out = b[5].buf;
+    double *x_out = b[4].buf;
+    Py_ssize_t count = 0;
+    double xs[MAX_CROSSINGS];
+    int ms[MAX_CROSSINGS];
+    for (Py_ssize_t s = 0; s < segments; s++) {
+        const int k = segment_crossings(&call.mus, p + 2 * s, coef + s * WIDTH * WIDTH, xs, ms);
+        for (int i = 0; i < k; i++, count++) {
+            seg_out[count] = s;
+            x_out[count] = xs[i];
+            muscle_out[count] = ms[i];
+        }
+    }
+    result = PyLong_FromSsize_t(count);
+done:
+    release(&call);
     return result;
 }
 
 static PyMethodDef methods[] = {
     {"accumulate", accumulate, METH_VARARGS,
-     "accumulate(mode, arm, muscles, p, seg, w, basis, grad, hess) -> J\n\n"
-     "Add the nodes' share of J, and for mode 1 (exact) its gradient and Hessian, for\n"
-     "mode 2 the Gauss-Newton Hessian, to grad and hess (upper band storage)."},
+     "accumulate(mode, arm, muscles, p, coef, h, gauss, grad, hess) -> J\n\n"
+     "Return J and add, for mode 1 (exact), its gradient and Hessian, for mode 2 the\n"
+     "Gauss-Newton Hessian, to grad and hess (upper band storage)."},
+    {"crossings", crossings, METH_VARARGS,
+     "crossings(muscles, p, coef, seg, x, muscle) -> count\n\n"
+     "Write the l = l0 crossings, sorted in time, to seg, x and muscle (room for\n"
+     "MAX_CROSSINGS per segment)."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -259,5 +463,10 @@ static struct PyModuleDef module = {
 PyMODINIT_FUNC
 PyInit__torque_kernel(void)
 {
-    return PyModule_Create(&module);
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "MAX_CROSSINGS", MAX_CROSSINGS) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

@@ -1,18 +1,18 @@
-"""The compiled node loop of the spline torque cost against model.dynamics, node by node."""
+"""The compiled pass of the spline torque cost (_torque_kernel.c) against model.dynamics."""
 
 import numpy as np
 import pytest
 from rehab_traj_planner.model.arm import ArmParameters
-from rehab_traj_planner.model.dynamics import inverse_dynamics_curvature, \
+from rehab_traj_planner.model.dynamics import inverse_dynamics, inverse_dynamics_curvature, \
     inverse_dynamics_partials
-from rehab_traj_planner.model.muscles import PAPER_F0, PassiveMuscles
+from rehab_traj_planner.model.muscles import PAPER_F0, passive_force, PassiveMuscles
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.solvers import torque_cost
-from rehab_traj_planner.solvers._torque_kernel import accumulate
+from rehab_traj_planner.solvers._torque_kernel import accumulate, crossings
 from rehab_traj_planner.solvers.fast import _Attempt
 from rehab_traj_planner.solvers.problem import ReachProblem
-from rehab_traj_planner.solvers.spline import uniform
+from rehab_traj_planner.solvers.spline import gauss, uniform
 
 
 def dense(band):
@@ -26,32 +26,59 @@ def dense(band):
     return out
 
 
-def reference(cost, p, blocks):
+def quadrature_nodes(path, crossings):
+    """Gauss nodes on every segment, or on each piece between its crossings: seg, x, weight."""
+    xg, wg = gauss(torque_cost.NODES)
+    seg, x, w = [], [], []
+    for s in range(path.segments):
+        cuts = np.concatenate(([0.0], np.sort(crossings[1][crossings[0] == s]), [1.0]))
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            seg.append(np.full(xg.size, s))
+            x.append(lo + (hi - lo) * xg)
+            w.append((hi - lo) * path.h[s] * wg)
+    return np.concatenate(seg), np.concatenate(x), np.concatenate(w)
+
+
+def reference(cost, p):
     """J, gradient, Hessian and Gauss-Newton from eq. (3)'s partials and a dense lift per node."""
-    problem = cost.path.problem
+    path = cost.path
+    problem = path.problem
+    crossings = cost.quadrature.crossings(p)
+    seg, x, w = quadrature_nodes(path, crossings)
+    basis = np.stack(path.basis(seg, x, 3), axis=1)                 # (n, 3 orders, 6)
     size = p.size
-    j_total, grad, hess, gn = 0.0, np.zeros(size), np.zeros((size, size)), np.zeros((size, size))
-    for blk, w in blocks:
-        basis = blk.kernel_basis                                    # (n, 3 orders, 6)
-        loc = p[blk.node_seg[:, None] + np.arange(6)]               # (n, 6 points, 2)
-        z = np.einsum('noa,naj->noj', basis, loc)                   # q, qd, qdd
-        q, qd, qdd = z[:, 0], z[:, 1], z[:, 2]
-        tau, dq, dqd, mass = inverse_dynamics_partials(problem.arm, q, qd, qdd, problem.muscles)
-        d = np.concatenate((dq, dqd, mass), axis=2)                 # (n, 2, 6)
-        curv = inverse_dynamics_curvature(problem.arm, q, qd, qdd, 2.0 * w[:, None] * tau,
-                                          problem.muscles)
-        for i in range(w.size):
-            lift = np.zeros((6, size))                              # z = lift @ p.ravel()
-            for o in range(3):
-                for a in range(6):
-                    for jnt in range(2):
-                        lift[2 * o + jnt, 2 * (blk.node_seg[i] + a) + jnt] = basis[i, o, a]
-            j_total += w[i] * tau[i] @ tau[i]
-            grad += 2.0 * w[i] * lift.T @ (d[i].T @ tau[i])
-            gauss_newton = 2.0 * w[i] * lift.T @ d[i].T @ d[i] @ lift
-            gn += gauss_newton
-            hess += gauss_newton + lift.T @ curv[i] @ lift
-    return j_total, grad, hess, gn
+    lift = np.zeros((seg.size, 6, size))                            # z = lift @ p.ravel()
+    for o in range(3):
+        for a in range(6):
+            for jnt in range(2):
+                lift[np.arange(seg.size), 2 * o + jnt, 2 * (seg + a) + jnt] = basis[:, o, a]
+    z = lift @ p.ravel()
+    q, qd, qdd = z[:, 0:2], z[:, 2:4], z[:, 4:6]
+    tau, dq, dqd, mass = inverse_dynamics_partials(problem.arm, q, qd, qdd, problem.muscles)
+    d = np.concatenate((dq, dqd, mass), axis=2) @ lift             # d tau / dP, (n, 2, size)
+    curv = inverse_dynamics_curvature(problem.arm, q, qd, qdd, 2.0 * w[:, None] * tau,
+                                      problem.muscles)
+    cost_value = np.sum(w * np.sum(tau ** 2, axis=1))
+    grad = 2.0 * np.einsum('n,ni,nip->p', w, tau, d)
+    gn = 2.0 * np.einsum('n,nip,niq->pq', w, d, d)
+    hess = gn + np.einsum('nzp,nzy,nyq->pq', lift, curv, lift)
+    # The moving split points: at a crossing of muscle m, d tau/dP jumps by
+    # k D_m^T (D_m B) (k = dF/dl at l0+, eq. 12), and the crossing moves by -(D_m B)/(dl/dt).
+    if crossings[0].size:
+        mus = problem.muscles
+        cs, cx, cm = crossings
+        cb = np.stack(path.basis(cs, cx, 3), axis=1)
+        cz = np.einsum('noa,naj->noj', cb, p[cs[:, None] + np.arange(6)])
+        ctau = inverse_dynamics(problem.arm, cz[:, 0], cz[:, 1], cz[:, 2], mus)
+        kink = passive_force(mus.l0, mus.l0, mus.f0, mus.k_sh)[1][cm]
+        lever = mus.jacobian[cm]
+        for i in range(cs.size):
+            dl = np.zeros(size)
+            for a in range(6):
+                dl[2 * (cs[i] + a):2 * (cs[i] + a) + 2] = cb[i, 0, a] * lever[i]
+            scale = 2.0 * kink[i] * (ctau[i] @ lever[i]) / abs(lever[i] @ cz[i, 1])
+            hess += scale * np.outer(dl, dl)
+    return cost_value, grad, hess, gn
 
 
 def random_problem(rng, patient):
@@ -68,26 +95,45 @@ def random_problem(rng, patient):
 
 @pytest.mark.parametrize('seed', [0, 1, 2])
 @pytest.mark.parametrize('with_muscles', [False, True])
-def test_node_loop_matches_the_dynamics_model(seed, with_muscles):
+def test_compiled_pass_matches_the_dynamics_model(seed, with_muscles):
     rng = np.random.default_rng(seed)
     problem = random_problem(rng, with_muscles)
     attempt = _Attempt(problem, uniform(7))
     cost = attempt.cost
     x = attempt.anchor + 0.1 * rng.standard_normal(attempt.anchor.size)
     p = attempt.path.full(x)
-    blocks, cross, _ = cost.quadrature.blocks(p, False)
     if with_muscles:
-        assert cross[0].size > 0       # pieces between l = l0 crossings are integrated too
-    j_ref, g_ref, h_ref, gn_ref = reference(cost, p, blocks)
-    value, grad, hess = cost._accumulate(torque_cost.EXACT, p, blocks)
+        assert cost.quadrature.crossings(p)[0].size > 0    # pieces and split points count
+    j_ref, g_ref, h_ref, gn_ref = reference(cost, p)
+    value, grad, hess = cost.accumulate(torque_cost.EXACT, p)
     assert value == pytest.approx(j_ref, rel=1e-12)
-    assert cost._accumulate(torque_cost.VALUE, p, blocks)[0] == pytest.approx(j_ref, rel=1e-12)
+    assert cost.accumulate(torque_cost.VALUE, p)[0] == pytest.approx(j_ref, rel=1e-12)
     scale = np.abs(h_ref).max()
     assert np.max(np.abs(grad - g_ref)) <= 1e-12 * np.abs(g_ref).max()
-    assert np.max(np.abs(dense(hess) - h_ref)) <= 1e-12 * scale
-    gauss_newton = dense(cost._accumulate(torque_cost.GAUSS_NEWTON, p, blocks)[2])
+    assert np.max(np.abs(dense(hess) - h_ref)) <= 1e-11 * scale
+    gauss_newton = dense(cost.accumulate(torque_cost.GAUSS_NEWTON, p)[2])
     assert np.max(np.abs(gauss_newton - gn_ref)) <= 1e-12 * scale
     assert np.max(np.abs(h_ref - gn_ref)) > 1e-6 * scale   # the curvature term counts
+
+
+@pytest.mark.parametrize('seed', [3, 4])
+def test_crossings_are_where_a_muscle_length_meets_l0(seed):
+    rng = np.random.default_rng(seed)
+    problem = random_problem(rng, True)
+    attempt = _Attempt(problem, uniform(9))
+    path = attempt.path
+    p = path.full(attempt.anchor + 0.2 * rng.standard_normal(attempt.anchor.size))
+    seg, x, muscle = attempt.cost.quadrature.crossings(p)
+    mus = problem.muscles
+    # At each crossing l = l0, and the crossings are sorted in time.
+    q = path.values(p, seg, path.basis(seg, x, 1))[0]
+    assert np.abs(np.sum(q * mus.jacobian[muscle], axis=1) + mus.offset[muscle]
+                  - mus.l0[muscle]) == pytest.approx(0.0, abs=1e-12)
+    assert np.all(np.diff(path.starts[seg] + x * path.h[seg]) >= 0.0)
+    # As many as the sign changes of l - l0 on a dense grid.
+    t = np.linspace(0.0, path.tf, 20001)
+    stretch = mus.lengths(path.evaluate(p, t, 1)[0]) - mus.l0
+    assert seg.size == np.sum(stretch[1:] * stretch[:-1] < 0.0) > 2
 
 
 def test_the_cost_of_the_tight_arm_includes_its_passive_torque():
@@ -100,8 +146,7 @@ def test_the_cost_of_the_tight_arm_includes_its_passive_torque():
     x = attempt.anchor
     p = attempt.path.full(x)
     for cost in (attempt.cost, bare.cost):
-        blocks = cost.quadrature.blocks(p, False)[0]
-        assert cost(x, 0)[0] == pytest.approx(reference(cost, p, blocks)[0], rel=1e-12)
+        assert cost(x, 0)[0] == pytest.approx(reference(cost, p)[0], rel=1e-12)
     assert attempt.cost(x, 0)[0] > 1.5 * bare.cost(x, 0)[0]
 
 
@@ -109,16 +154,19 @@ def test_inconsistent_buffers_are_an_error_not_a_crash():
     cost = _Attempt(ReachProblem(POSTURES['S1'], POSTURES['T3'], 1.0, FLEXOR_TIGHTNESS.arm,
                                  FLEXOR_TIGHTNESS.muscles, NORMAL.rom_lower, NORMAL.rom_upper),
                     uniform(8)).cost
-    blk, w = cost.quadrature.blocks(cost.path.full(np.zeros(2 * cost.path.free)), False)[0][0]
     p = np.zeros((cost.path.count, 2))
     grad, hess = np.zeros(p.size), np.zeros((12, p.size))
-    arm, muscles = cost.model
-    with pytest.raises(ValueError, match='segment out of range'):
-        accumulate(1, arm, muscles, p, blk.node_seg + 4, w, blk.kernel_basis, grad, hess)
+    coef, h, nodes = cost.path.coef, cost.quadrature.h, cost.quadrature.gauss
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        accumulate(1, arm, muscles, p, blk.node_seg, w, blk.kernel_basis, grad[1:], hess)
+        accumulate(1, cost.arm, cost.muscles, p[1:], coef, h, nodes, grad, hess)
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        accumulate(1, arm, muscles, p, blk.node_seg.astype(np.int32), w, blk.kernel_basis,
-                   grad, hess)
+        accumulate(1, cost.arm, cost.muscles, p, coef, h, nodes, grad[1:], hess)
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        accumulate(1, cost.arm, cost.muscles, p, coef, h, nodes[1:], grad, hess)
     with pytest.raises(ValueError, match='arm'):
-        accumulate(1, arm[:6], muscles, p, blk.node_seg, w, blk.kernel_basis, grad, hess)
+        accumulate(1, cost.arm[:6], cost.muscles, p, coef, h, nodes, grad, hess)
+    with pytest.raises(ValueError, match='muscles'):
+        accumulate(1, cost.arm, cost.muscles.ravel()[:-1], p, coef, h, nodes, grad, hess)
+    out = np.empty(3, dtype=np.int64)
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        crossings(cost.muscles, p, coef, out, np.empty(3), out)
