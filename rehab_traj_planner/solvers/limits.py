@@ -8,13 +8,23 @@ nonlinear row at check times, linearised at each step.
 """
 
 import functools
+import types
 
 import numpy as np
 from rehab_traj_planner.model.kinematics import jacobian, line_offset, start_goal_line
 from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_scale, WIDTH
+from scipy.sparse import csc_matrix, csr_matrix
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 SPEED_MARGIN = 1e-9       # relative: the speed rows stay this far below the limit (round-off)
+
+
+def _band_pattern(cols, size):
+    """Return a, b, once, flat: rows' products G_ra G_rb (a <= b) land at flat in the band."""
+    a, b = np.triu_indices(cols.shape[1])
+    repeat = (cols[:, a] == cols[:, b]) & (a != b)[None, :]     # a repeated column counts once
+    flat = (BAND + cols[:, a] - cols[:, b]) * size + cols[:, b]
+    return a, b, ~repeat, flat.ravel()
 
 
 class _Rows:
@@ -47,13 +57,6 @@ class _Rows:
         if self.paired:
             half = len(self) // 2
             sigma = sigma[:half] + sigma[half:]
-        if getattr(self, '_pattern', None) is None:
-            # The columns never change: where each product lands, once.
-            cols = self.cols[:sigma.size]
-            a, b = np.triu_indices(cols.shape[1])
-            repeat = (cols[:, a] == cols[:, b]) & (a != b)[None, :]
-            flat = (BAND + cols[:, a] - cols[:, b]) * self.size + cols[:, b]
-            self._pattern = (a, b, ~repeat, flat.ravel())
         a, b, once, flat = self._pattern
         rows = np.flatnonzero(sigma)
         if rows.size < sigma.size // 2:     # phase one weights the violated rows only
@@ -62,6 +65,12 @@ class _Rows:
         else:
             values = self._products(a, b, once, slice(0, sigma.size)) * sigma[:, None]
         band += np.bincount(flat, values.ravel(), minlength=band.size).reshape(band.shape)
+
+    @functools.cached_property
+    def _pattern(self):
+        """Return where each product G_ra G_rb lands in the band (the columns never change)."""
+        return _band_pattern(self.cols[:len(self) // 2] if self.paired else self.cols,
+                             self.size)
 
     def _products(self, a, b, once, rows=slice(None)):
         """Return the coefficient products G_ra G_rb of rows (a repeated column once)."""
@@ -110,6 +119,40 @@ def _local_rows(count, fixed, row, col, value):
     return cols, coefs, ends
 
 
+@functools.lru_cache(maxsize=64)
+def _linear_rows(breaks, fixed, finite):
+    """
+    Return the structure of the linear rows on a knot vector, for the bounds that are finite.
+
+    ``finite`` flags (joint, position or velocity, upper or lower) in that order.
+    The coefficients are for a unit duration and with the row's sign; the rest
+    (cols, products, band pattern) does not depend on the problem's values.
+    """
+    polygons = _polygon_rows(breaks, fixed)
+    meta = [(j, kind, side) for j in range(2) for kind in range(2) for side in range(2)
+            if finite[4 * j + 2 * kind + side]]
+    sizes = [len(polygons[kind][0]) for _, kind, _ in meta]
+    joint, kind, side = np.repeat(np.array(meta, dtype=int).reshape(-1, 3), sizes, axis=0).T
+    sign = 1.0 - 2.0 * side
+
+    def stacked(pick, width):
+        return np.concatenate([pick(*m) for m in meta] + [np.zeros((0, width))])
+    cols = stacked(lambda j, k, _: 2 * polygons[k][0] + j, WIDTH).astype(int)
+    coefs = stacked(lambda _, k, __: polygons[k][1], WIDTH) * sign[:, None]
+    ends = stacked(lambda _, k, __: polygons[k][2], 2)
+    return types.SimpleNamespace(
+        cols=cols, coefs=coefs, ends=ends, joint=joint, velocity=kind == 1, side=side,
+        sign=sign, segment=np.clip(cols[:, 0] // 2 + fixed, 0, len(breaks) - 2), gram=None)
+
+
+def _unit_gram(rows, size):
+    """Return (cached in rows) the band pattern and the products G_ra G_rb for a unit duration."""
+    if rows.gram is None:
+        a, b, once, flat = _band_pattern(rows.cols, size)
+        rows.gram = flat, rows.coefs[:, a] * rows.coefs[:, b] * once
+    return rows.gram
+
+
 class LinearLimits(_Rows):
     """
     The box and speed limits as linear rows on the free control points.
@@ -126,41 +169,60 @@ class LinearLimits(_Rows):
         self.size = 2 * path.free
         lower, upper = box(problem)
         vmax = problem.max_joint_velocity
-        position, velocity = _polygon_rows(path.breaks, path.fixed)
-        cols, coefs, bounds = [], [], []
-        for j in range(2):
-            speed = np.inf if vmax is None else vmax[j] * (1.0 - SPEED_MARGIN)
-            ends = np.array([problem.start[j], problem.goal[j]])
-            for (c, g, e), scale, low, high in ((position, 1.0, lower[j], upper[j]),
-                                                (velocity, 1.0 / problem.duration, -speed,
-                                                 speed)):
-                const = scale * (e @ ends)
-                for bound, sign in ((high, 1.0), (low, -1.0)):
-                    if np.isfinite(bound):
-                        cols.append(2 * c + j)
-                        coefs.append(sign * scale * g)
-                        bounds.append(sign * (bound - const))
-        self.cols = np.concatenate(cols) if cols else np.zeros((0, WIDTH), dtype=int)
-        self.coefs = np.concatenate(coefs) if cols else np.zeros((0, WIDTH))
-        self.bounds = np.concatenate(bounds) if cols else np.zeros(0)
-        # The segment a row's control points centre on (for refining where limits bind).
-        self.segment = np.clip(self.cols[:, 0] // 2 + path.fixed, 0, path.segments - 1)
+        speed = np.full(2, np.inf) if vmax is None else vmax * (1.0 - SPEED_MARGIN)
+        # Bound per (joint, position or velocity, upper or lower side).
+        bound = np.array([[[upper[j], lower[j]], [speed[j], -speed[j]]] for j in range(2)])
+        self._rows = rows = _linear_rows(path.breaks, path.fixed,
+                                         tuple(np.isfinite(bound).ravel()))
+        self.cols, self.segment = rows.cols, rows.segment
+        # Velocity rows scale by 1 / duration (velocity_scale is for a unit duration).
+        scale = np.where(rows.velocity, 1.0 / problem.duration, 1.0)
+        self.coefs = rows.coefs * scale[:, None]
+        ends = np.stack((problem.start, problem.goal), axis=1)[rows.joint]      # (R, 2)
+        self.bounds = rows.sign * (bound[rows.joint, rows.velocity.astype(int), rows.side]
+                                   - scale * np.sum(rows.ends * ends, axis=1))
+        self._scale = scale
         # Box rows are simple bounds +-x_i <= b: one coefficient, +-1.
         nonzero = self.coefs != 0.0
         self.simple = (nonzero.sum(axis=1) == 1) & (np.abs(self.coefs).sum(axis=1) == 1.0)
         pick = np.argmax(nonzero, axis=1)
-        rows = np.arange(len(self))
-        self.simple_var = self.cols[rows, pick]
-        self.simple_sign = self.coefs[rows, pick]
+        index = np.arange(len(self))
+        self.simple_var = self.cols[index, pick]
+        self.simple_sign = self.coefs[index, pick]
+
+    # The rows never change: G, and the map from sigma to the bands of G^T diag(sigma) G,
+    # as sparse matrices (one sparse product per use).
+
+    @functools.cached_property
+    def _matrix(self):
+        width = self.cols.shape[1]
+        g = csr_matrix((self.coefs.ravel(), self.cols.ravel(),
+                        np.arange(0, width * len(self) + 1, width)), shape=(len(self), self.size))
+        return g, g.T
+
+    @functools.cached_property
+    def _gram(self):
+        flat, unit = _unit_gram(self._rows, self.size)
+        products = unit * (self._scale ** 2)[:, None]
+        return csc_matrix((products.ravel(), flat, np.arange(0, products.size + 1,
+                                                             products.shape[1])),
+                          shape=((BAND + 1) * self.size, len(self)))
 
     def slack(self, x):
         """Return b - G x."""
-        return self.bounds - np.sum(self.coefs * x[self.cols], axis=1)
+        return self.bounds - self._matrix[0] @ x
 
-    def _products(self, a, b, once, rows=slice(None)):
-        if getattr(self, '_fixed_products', None) is None:
-            self._fixed_products = super()._products(a, b, once)    # linear rows: constant
-        return self._fixed_products[rows]
+    def direction(self, dx):
+        """Return G dx."""
+        return self._matrix[0] @ dx
+
+    def transpose(self, y):
+        """Return G^T y."""
+        return self._matrix[1] @ y
+
+    def add_weighted(self, band, sigma):
+        """Add G^T diag(sigma) G to an upper band matrix in place."""
+        band += (self._gram @ sigma).reshape(band.shape)
 
 
 class CorridorLimits(_Rows):
