@@ -346,7 +346,11 @@ def curvature_indices(hand, tc_method: str = 'chord') -> CurvatureIndices:
     :func:`total_curvature` for ``tc_method``.
     """
     _check_tc_method(tc_method)
-    p = _as_path(hand)
+    return _curvature_indices(_as_path(hand), tc_method)
+
+
+def _curvature_indices(p, tc_method):
+    """Return curvature_indices() of a validated path."""
     s, d, h = _chord_frame(p)
     return CurvatureIndices(nc=_nc(p, h), mxc=_mxc(d), mdc=_mdc(s, d, h),
                             tc=_tc(s, d, tc_method), w=_w(s, d))
@@ -522,7 +526,11 @@ def peak_time_percent(t, v, refine: bool = True) -> float:
 
 def mean_speed(t, v) -> float:
     """Return the time-averaged speed, integral(v dt) / duration (trapezoid)."""
-    t, v = _as_profile(t, v)
+    return _mean_speed(*_as_profile(t, v))
+
+
+def _mean_speed(t, v) -> float:
+    """Return mean_speed() of a validated profile."""
     return _trapezoid(v, t) / float(t[-1] - t[0])
 
 
@@ -532,7 +540,11 @@ def dwell_fraction(t, v, share: float = DWELL_SHARE) -> float:
 
     Exact for the piecewise-linear profile through the samples.
     """
-    t, v = _as_profile(t, v)
+    return _dwell_fraction(*_as_profile(t, v), share)
+
+
+def _dwell_fraction(t, v, share) -> float:
+    """Return dwell_fraction() of a validated profile."""
     threshold = share * float(np.max(v))
     low, high = np.minimum(v[:-1], v[1:]), np.maximum(v[:-1], v[1:])
     span = np.where(high > low, high - low, 1.0)
@@ -555,7 +567,7 @@ def joint_overshoot(q, start, goal) -> np.ndarray:
     """
     q = np.asarray(q, dtype=float)
     low, high = np.minimum(start, goal), np.maximum(start, goal)
-    return np.maximum(np.max(np.maximum(low - q, q - high), axis=0), 0.0)
+    return np.maximum(np.maximum(low - np.min(q, axis=0), np.max(q, axis=0) - high), 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -580,10 +592,16 @@ def detour_report(t, hand, speed, q, start, goal) -> DetourReport:
     ``hand`` (m) and ``speed`` (m/s) are sampled at ``t`` (s), from the start
     to the goal; the joint samples ``q`` (rad) may be at other, denser times.
     """
+    p = _as_path(hand)
+    t, v = _as_profile(t, speed)
+    return _detour_report(t, v, _nc(p, _chord_frame(p)[2]), q, start, goal)
+
+
+def _detour_report(t, v, nc, q, start, goal) -> DetourReport:
+    """Return detour_report() of a validated profile whose path has normal curvature nc."""
     overshoot = joint_overshoot(q, start, goal)
     return DetourReport(max_overshoot=(float(overshoot[0]), float(overshoot[1])),
-                        path_length_ratio=normal_curvature(hand),
-                        dwell_fraction=dwell_fraction(t, speed))
+                        path_length_ratio=nc, dwell_fraction=_dwell_fraction(t, v, DWELL_SHARE))
 
 
 # ----------------------------------------------------------------------------
@@ -688,13 +706,34 @@ def trajectory_metrics(t, hand, speed=None, tc_method: str = 'chord') -> Traject
         TC definition, see :func:`total_curvature`.
 
     """
+    _check_tc_method(tc_method)
+    return _trajectory_metrics(*_as_movement(t, hand, speed), tc_method)[0]
+
+
+def movement_report(t, hand, speed, q, start, goal) -> Tuple[TrajectoryMetrics, DetourReport]:
+    """
+    Return trajectory_metrics() and detour_report() of one movement.
+
+    The samples are validated and the path put in its chord frame once.
+    """
+    t, p, v = _as_movement(t, hand, speed)
+    metrics, nc = _trajectory_metrics(t, p, v, 'chord')
+    return metrics, _detour_report(t, v, nc, q, start, goal)
+
+
+def _as_movement(t, hand, speed):
+    """Validate a hand path with its times and speed (None: by finite differences)."""
     p = _as_path(hand)
     t = _as_time(t, p.shape[0])
-    v = speed_from_path(t, p) if speed is None else speed
-    t, v = _as_profile(t, v)
-    ci = curvature_indices(p, tc_method=tc_method)
+    t, v = _as_profile(t, speed_from_path(t, p) if speed is None else speed)
+    return t, p, v
+
+
+def _trajectory_metrics(t, p, v, tc_method):
+    """Return trajectory_metrics() of validated samples, and NC."""
+    ci = _curvature_indices(p, tc_method)
     v_pk, t_pk = _peak(t, v)
     return TrajectoryMetrics(
         nc=ci.nc, mxc=ci.mxc, mdc=ci.mdc, tc=ci.tc, w=ci.w,
-        peak_speed=v_pk, peak_time_percent=t_pk, mean_speed=mean_speed(t, v),
-    )
+        peak_speed=v_pk, peak_time_percent=t_pk, mean_speed=_mean_speed(t, v),
+    ), ci.nc

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from rehab_traj_planner.metrics import detour_report, joint_overshoot, trajectory_metrics
+from rehab_traj_planner.metrics import joint_overshoot, movement_report
 from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import (forward_kinematics, hand_speed,
                                                  inverse_kinematics, line_offset,
@@ -177,16 +177,16 @@ def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK, duration=None)
     time-scalable cost such as jerk, an estimate for the torque costs).
     """
     joints = ('shoulder', 'elbow')
-    for bound, sign, word in ((patient.rom_lower, -1.0, 'below'),
-                              (patient.rom_upper, 1.0, 'above')):
-        excess = sign * (q - bound)
-        worst = np.unravel_index(np.argmax(excess), excess.shape)
-        if excess[worst] > slack:
+    q_min, q_max = np.min(q, axis=0), np.max(q, axis=0)     # the extremes decide every bound
+    for extreme, excess, word in ((q_min, patient.rom_lower - q_min, 'below'),
+                                  (q_max, q_max - patient.rom_upper, 'above')):
+        j = int(np.argmax(excess))
+        if excess[j] > slack:
             raise PlanningError(
-                f'the plan takes the {joints[worst[1]]} to {math.degrees(q[worst]):.1f} deg, '
-                f"{word} this patient's range {math.degrees(patient.rom_lower[worst[1]]):.0f}.."
-                f'{math.degrees(patient.rom_upper[worst[1]]):.0f} deg')
-    peak = np.max(np.abs(qd), axis=0)
+                f'the plan takes the {joints[j]} to {math.degrees(extreme[j]):.1f} deg, '
+                f"{word} this patient's range {math.degrees(patient.rom_lower[j]):.0f}.."
+                f'{math.degrees(patient.rom_upper[j]):.0f} deg')
+    peak = np.maximum(np.max(qd, axis=0), -np.min(qd, axis=0))
     limit = np.asarray(patient.max_joint_velocity, dtype=float)
     for j in range(2):
         if peak[j] > limit[j]:
@@ -201,7 +201,7 @@ def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK, duration=None)
                 f"patient's limit {math.degrees(limit[j]):.0f} deg/s: "
                 f'give the reach more time{shortest}')
     if patient.max_excursion > 0.0:
-        overshoot = joint_overshoot(q, start, goal)
+        overshoot = joint_overshoot(np.stack((q_min, q_max)), start, goal)
         j = int(np.argmax(overshoot))
         if overshoot[j] > patient.max_excursion + slack:
             raise PlanningError(
@@ -342,9 +342,10 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     solve_time = time.perf_counter() - began
     # The envelope must hold between the samples too, where a controller interpolates.
     dense = np.linspace(0.0, duration, max(t.size, int(ENVELOPE_RATE * duration) + 1))
-    q_dense, qd_dense = evaluate(dense)[:2]
+    q_all, qd_all, qdd_all = evaluate(np.concatenate((dense, t)))
+    q_dense, qd_dense = q_all[:dense.size], qd_all[:dense.size]
     _check_envelope(patient, q_dense, qd_dense, start, goal, duration=duration)
-    q, qd, qdd = evaluate(t)
+    q, qd, qdd = (v[dense.size:].copy() for v in (q_all, qd_all, qdd_all))
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
     # The published samples: inside but for round-off, which alone is put on the bound
@@ -356,10 +357,10 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
     hand = forward_kinematics(patient.arm, q)
     speed = hand_speed(patient.arm, q, qd)
+    metrics, detour = movement_report(t, hand, speed, np.vstack((q_dense, q)), start, goal)
     return Plan(t=t, q=q, qd=qd, qdd=qdd, tau=tau, hand=hand, speed=speed, cost=float(value),
                 iterations=int(iterations), converged=True, solve_time=solve_time,
-                metrics=trajectory_metrics(t, hand, speed), solver=solver, cost_name=cost,
+                metrics=metrics, solver=solver, cost_name=cost,
                 duration=duration, start=start, goal=goal, patient_name=patient.name,
-                message=message, detour=detour_report(t, hand, speed, np.vstack((q_dense, q)),
-                                                      start, goal),
-                history=history, evaluate=evaluate, patient=patient)
+                message=message, detour=detour, history=history, evaluate=evaluate,
+                patient=patient)

@@ -439,3 +439,23 @@ def test_detour_report_of_a_corner_path():
     assert report.as_dict() == {'max_overshoot': [0.0, 0.0],
                                 'path_length_ratio': report.path_length_ratio,
                                 'dwell_fraction': report.dwell_fraction}
+
+
+def test_movement_report_of_a_semicircle_at_constant_speed():
+    # Half a circle of radius 0.1 m in 2 s: NC = pi / 2, MxC = the radius, the peak at any
+    # sample (constant speed), no dwell; the elbow swings 0.2 rad past its goal.
+    t = np.linspace(0.0, 2.0, 2001)
+    angle = math.pi * t / 2.0
+    hand = 0.1 * np.column_stack((1.0 - np.cos(angle), np.sin(angle)))
+    speed = np.full(t.size, 0.1 * math.pi / 2.0)
+    q = np.column_stack((np.linspace(0.0, 1.0, t.size), 0.2 * np.sin(angle)))
+    metrics, detour = m.movement_report(t, hand, speed, q, np.zeros(2), np.array([1.0, 0.0]))
+    assert metrics.nc == pytest.approx(math.pi / 2.0, rel=1e-6)
+    assert metrics.mxc == pytest.approx(0.1, rel=1e-9)
+    assert metrics.mean_speed == pytest.approx(0.1 * math.pi / 2.0, rel=1e-12)
+    assert detour.path_length_ratio == metrics.nc
+    assert detour.dwell_fraction == 0.0
+    assert detour.max_overshoot == pytest.approx((0.0, 0.2), abs=1e-12)
+    assert (metrics, detour) == (m.trajectory_metrics(t, hand, speed),
+                                 m.detour_report(t, hand, speed, q, np.zeros(2),
+                                                 np.array([1.0, 0.0])))
