@@ -28,7 +28,7 @@ setup(
     # The node loop of the spline torque cost, compiled: solvers/_torque_kernel.c.
     ext_modules=[Extension('rehab_traj_planner.solvers._torque_kernel',
                            ['rehab_traj_planner/solvers/_torque_kernel.c'],
-                           extra_compile_args=['-O2', '-std=c99'])],
+                           extra_compile_args=['-O3', '-std=c99'])],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='rehab_traj_planner developers',

@@ -37,12 +37,17 @@ typedef struct {
     double gain[MAX_MUSCLES], rate[MAX_MUSCLES];
 } Muscles;
 
+/* sin and cos of the elbow angle, once per node */
+typedef struct {
+    double s2, c2;
+} Elbow;
+
 /* tau of eq. (3) and, when d is not NULL, d tau / dz for z = (q, qd, qdd): d[i][k]. */
 static void
-torque(const Arm *arm, const Muscles *mus, const double z[6], double tau[2], double d[2][6],
-       double second[MAX_MUSCLES])
+torque(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e, double tau[2],
+       double d[2][6], double second[MAX_MUSCLES])
 {
-    const double b = arm->beta, s2 = sin(z[1]), c2 = cos(z[1]);
+    const double b = arm->beta, s2 = e->s2, c2 = e->c2;
     const double w1 = z[2], w2 = z[3], a1 = z[4], a2 = z[5];
     const double m00 = arm->alpha + 2.0 * b * c2, m01 = arm->delta + b * c2, m11 = arm->delta;
     /* eqs. (4)-(6): M qdd + C qd + B qd */
@@ -83,10 +88,10 @@ torque(const Arm *arm, const Muscles *mus, const double z[6], double tau[2], dou
 
 /* Sum_i lam_i d2 tau_i / dz dz, added to h (symmetric 6 x 6). */
 static void
-add_curvature(const Arm *arm, const Muscles *mus, const double z[6], const double lam[2],
-              const double second[MAX_MUSCLES], double h[6][6])
+add_curvature(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e,
+              const double lam[2], const double second[MAX_MUSCLES], double h[6][6])
 {
-    const double b = arm->beta, s2 = sin(z[1]), c2 = cos(z[1]);
+    const double b = arm->beta, s2 = e->s2, c2 = e->c2;
     const double w1 = z[2], w2 = z[3], a1 = z[4], a2 = z[5], l1 = lam[0], l2 = lam[1];
     const double q2w1 = l1 * (-2.0 * b * c2 * w2) + l2 * (2.0 * b * c2 * w1);
     const double q2w2 = l1 * (-2.0 * b * c2 * (w1 + w2));
@@ -248,7 +253,8 @@ add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][
 {
     double z[6], tau[2], d[2][6], second[MAX_MUSCLES];
     node_state(bas, loc, z);
-    torque(arm, mus, z, tau, mode == VALUE ? NULL : d, second);
+    const Elbow e = {sin(z[1]), cos(z[1])};
+    torque(arm, mus, z, &e, tau, mode == VALUE ? NULL : d, second);
     const double cost = w * (tau[0] * tau[0] + tau[1] * tau[1]);
     if (mode == VALUE)
         return cost;
@@ -259,7 +265,7 @@ add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][
             h[a][b] = 2.0 * w * (d[0][a] * d[0][b] + d[1][a] * d[1][b]);
     if (mode == EXACT) {
         const double lam[2] = {2.0 * w * tau[0], 2.0 * w * tau[1]};
-        add_curvature(arm, mus, z, lam, second, h);
+        add_curvature(arm, mus, z, &e, lam, second, h);
         double gz[6];
         for (int a = 0; a < 6; a++)
             gz[a] = 2.0 * w * (tau[0] * d[0][a] + tau[1] * d[1][a]);
@@ -305,7 +311,8 @@ add_crossing(const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH]
 {
     double z[6], tau[2], dl[LOCAL];
     node_state(bas, loc, z);
-    torque(arm, mus, z, tau, NULL, NULL);
+    const Elbow e = {sin(z[1]), cos(z[1])};
+    torque(arm, mus, z, &e, tau, NULL, NULL);
     const double *j = mus->lever[m];
     const double rate = fabs(j[0] * z[2] + j[1] * z[3]);
     if (rate == 0.0)
