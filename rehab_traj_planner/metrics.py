@@ -58,6 +58,7 @@ __all__ = [
     'joint_overshoot',
     'maximum_curvature',
     'mean_speed',
+    'movement_report',
     'medium_curvature',
     'normal_curvature',
     'path_length',
@@ -151,26 +152,13 @@ def _chord_frame(p: np.ndarray) -> Tuple[np.ndarray, np.ndarray, float]:
 
 def chord_coordinates(hand) -> Tuple[np.ndarray, np.ndarray, float]:
     """
-    Express a path in the chord frame of its start and end points.
+    Express a path (n, 2), m, in the chord frame of its start and end points.
 
-    Parameters
-    ----------
-    hand
-        (n, 2) hand path in metres.
-
-    Returns
-    -------
-    (s, d, h)
-        Abscissa ``s`` of each point along the unit chord vector
-        u = (end - start) / h (s = 0 at the start, s = h at the end), signed
-        perpendicular distance ``d`` to the line through start and end (positive
-        to the LEFT of start -> end), and the chord length ``h``.
-
-    Raises
-    ------
-    ValueError
-        On bad shape, non-finite values or start == end.
-
+    Returns (s, d, h): the abscissa of each point along the unit chord vector
+    u = (end - start) / h (0 at the start, h at the end), its signed distance
+    to the line through start and end (positive to the LEFT of start -> end)
+    and the chord length h. Raises ValueError on a bad shape, non-finite
+    values or start == end.
     """
     return _chord_frame(_as_path(hand))
 
@@ -651,38 +639,16 @@ def regression_slope(x, y) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class TrajectoryMetrics:
-    """
-    Section 2.4 / Fig. 8 metrics of one reaching movement.
+    """Section 2.4 / Fig. 8 metrics of one reaching movement."""
 
-    Attributes
-    ----------
-    nc
-        normal curvature (eq. 25), dimensionless.
-    mxc
-        maximum distance to the start-end line (m).
-    mdc
-        distance to the start-end line at half the chord (m).
-    tc
-        mean distance to the start-end line, chord-averaged (m).
-    w
-        signed path-chord area, positive to the right (m^2).
-    peak_speed
-        peak tangential speed (m/s).
-    peak_time_percent
-        time of peak speed in % of the duration.
-    mean_speed
-        time-averaged speed (m/s).
-
-    """
-
-    nc: float
-    mxc: float
-    mdc: float
-    tc: float
-    w: float
-    peak_speed: float
-    peak_time_percent: float
-    mean_speed: float
+    nc: float                  # normal curvature (eq. 25)
+    mxc: float                 # largest distance to the start-end line, m
+    mdc: float                 # distance to the start-end line at half the chord, m
+    tc: float                  # mean distance to the start-end line, chord-averaged, m
+    w: float                   # signed path-chord area, positive to the right, m^2
+    peak_speed: float          # peak tangential speed, m/s
+    peak_time_percent: float   # time of the peak speed, % of the duration
+    mean_speed: float          # time-averaged speed, m/s
 
     def as_dict(self) -> Dict[str, float]:
         """Return the metrics as a plain dict."""
@@ -693,18 +659,9 @@ def trajectory_metrics(t, hand, speed=None, tc_method: str = 'chord') -> Traject
     """
     Compute the curvature indices and speed metrics of one movement.
 
-    Parameters
-    ----------
-    t
-        strictly increasing sample times (s).
-    hand
-        (n, 2) hand path (m) sampled at ``t``.
-    speed
-        tangential speed (m/s) at ``t``; if None it is estimated from
-        ``hand`` by finite differences (eq. 24).
-    tc_method
-        TC definition, see :func:`total_curvature`.
-
+    ``hand`` (n, 2) (m) and ``speed`` (m/s; None: from ``hand`` by finite
+    differences, eq. 24) are sampled at the strictly increasing times ``t``
+    (s); ``tc_method`` as for total_curvature().
     """
     _check_tc_method(tc_method)
     return _trajectory_metrics(*_as_movement(t, hand, speed), tc_method)[0]
