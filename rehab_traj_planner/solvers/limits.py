@@ -89,33 +89,36 @@ def _polygon_rows(breaks, fixed):
     """
     count = len(breaks) - 1 + 5
     scale = velocity_scale(breaks, 1.0)
-    i = np.arange(count)
-    j = np.arange(count - 1)
-    # (row, column, value) of P itself and of V_j = s_j (P_{j+1} - P_j).
-    return [_local_rows(count, fixed, i, i, np.ones(count)),
-            _local_rows(count, fixed, np.concatenate((j, j)), np.concatenate((j, j + 1)),
-                        np.concatenate((-scale, scale)))]
+    # Row j's entries on columns j, j + 1: P_j itself and V_j = s_j (P_{j+1} - P_j).
+    return [_local_rows(count, fixed, np.ones((count, 1))),
+            _local_rows(count, fixed, np.stack((-scale, scale), axis=1))]
 
 
-def _local_rows(count, fixed, row, col, value):
-    """Return cols, coefs (R, 6) and ends (R, 2) of the sparse rows given by their entries."""
+def _local_rows(count, fixed, values):
+    """
+    Return cols, coefs (R, 6) and ends (R, 2) of the rows j with values[j, o] on column j + o.
+
+    The values are nonzero; the rows kept are those with an entry on a free column.
+    """
+    width = values.shape[1]
     free = count - 2 * fixed
-    local = col - fixed
-    inside = (local >= 0) & (local < free) & (value != 0.0)
-    keep = np.unique(row[inside])
-    index = np.full(row.max() + 1, -1)
-    index[keep] = np.arange(keep.size)
-    first = np.full(keep.size, free)
-    np.minimum.at(first, index[row[inside]], local[inside])
-    first = np.minimum(first, max(free - WIDTH, 0))
+    # Rows j = fixed - width + 1 .. count - fixed - 1 (r = 0 ..) touch a free column.
+    size = free + width - 1 if free > 0 else 0
+    values = values[fixed - width + 1:fixed - width + 1 + size]
+    r = np.arange(size)
+    # Six consecutive free columns from the row's first, shifted left at the end.
+    first = np.minimum(np.maximum(r - (width - 1), 0), max(free - WIDTH, 0))
     cols = np.minimum(first[:, None] + np.arange(WIDTH), free - 1)
-    coefs = np.zeros((keep.size, WIDTH))
-    r = index[row[inside]]
-    coefs[r, local[inside] - first[r]] = value[inside]
-    ends = np.zeros((keep.size, 2))
-    mine = index[row] >= 0
-    for side, where in enumerate((col < fixed, col >= count - fixed)):
-        np.add.at(ends[:, side], index[row[where & mine]], value[where & mine])
+    coefs = np.zeros((size, WIDTH))
+    ends = np.zeros((size, 2))
+    for o in range(width):
+        # Entry o is on free column r - shift for rows shift .. shift + free - 1, on the
+        # fixed start before and on the fixed goal after (summed in order of o).
+        shift = width - 1 - o
+        inside = r[shift:shift + free]
+        coefs[inside, inside - shift - first[inside]] = values[inside, o]
+        ends[:shift, 0] += values[:shift, o]
+        ends[shift + free:, 1] += values[shift + free:, o]
     return cols, coefs, ends
 
 

@@ -1,0 +1,149 @@
+"""The per-knot-vector setup: segment polynomials, Greville interpolation, polygon rows."""
+
+import numpy as np
+import pytest
+from rehab_traj_planner.solvers.limits import _polygon_rows
+from rehab_traj_planner.solvers.spline import (DEGREE, greville, interpolate, knots,
+                                               segment_polynomials, split, uniform,
+                                               velocity_scale, WIDTH)
+from scipy.interpolate import BSpline
+
+
+def breaks_of(lengths):
+    """Return the breaks of segments with these relative lengths."""
+    b = np.concatenate(([0.0], np.cumsum(lengths)))
+    return tuple(float(v) for v in b[:-1] / b[-1]) + (1.0,)
+
+
+def knot_vectors():
+    """Return uniform, refined, random and very unequal (1:1000 neighbours) breaks."""
+    rng = np.random.default_rng(20260611)
+    return [uniform(1), uniform(2), uniform(7), uniform(16),
+            split(uniform(7), {0, 3, 6}, 4),
+            split(split(uniform(16), {3, 4, 5, 14}, 4), {4, 9}, 4),
+            split(uniform(4), {1}, 1000),                  # 1:1000 where the cut ends
+            breaks_of(np.tile([1.0, 1e-3], 8)),             # 1:1000 everywhere
+            breaks_of(rng.uniform(0.1, 1.0, 3)),
+            breaks_of(np.exp(rng.uniform(0.0, np.log(1000.0), 40)))]
+
+
+BREAKS = knot_vectors()
+
+
+def local_derivatives(coef, x, m):
+    """Return d^m/dx^m of the polynomials coef (n, 6 basis, 6 powers) at x (n,)."""
+    out = np.zeros(coef.shape[:2])
+    for p in range(m, WIDTH):
+        falling = np.prod(np.arange(p - m + 1, p + 1))
+        out += coef[:, :, p] * falling * x[:, None] ** (p - m)
+    return out
+
+
+@pytest.mark.parametrize('breaks', BREAKS, ids=lambda b: f'{len(b) - 1}')
+def test_segment_polynomials_are_the_clamped_quintic_b_splines(breaks):
+    """On segment k the rows a are B_{k+a}(t_k + h_k x), as scipy evaluates them, and d/dx."""
+    b = np.asarray(breaks)
+    count = b.size - 1 + DEGREE
+    coef = segment_polynomials(breaks)
+    assert coef.shape == (b.size - 1, WIDTH, WIDTH) and coef.flags.c_contiguous
+    assert not coef.flags.writeable and segment_polynomials(breaks) is coef
+    rng = np.random.default_rng(len(breaks))
+    # Random times on every segment, and the segment starts.
+    seg = np.concatenate((np.repeat(np.arange(b.size - 1), 5), np.arange(b.size - 1)))
+    x = np.concatenate((rng.random(seg.size - (b.size - 1)), np.zeros(b.size - 1)))
+    t = b[seg] + np.diff(b)[seg] * x
+    x = (t - b[seg]) / np.diff(b)[seg]                     # the local x of the rounded t
+    basis = BSpline(knots(breaks), np.eye(count), DEGREE)
+    window = seg[:, None] + np.arange(WIDTH)
+    for m in range(WIDTH):
+        expected = basis.derivative(m)(t) if m else basis(t)
+        scaled = expected * np.diff(b)[seg][:, None] ** m    # d^m/dx^m = h^m d^m/dt^m
+        local = np.take_along_axis(scaled, window, axis=1)
+        scale = max(1.0, np.abs(local).max())
+        np.testing.assert_allclose(local_derivatives(coef[seg], x, m), local,
+                                   rtol=0.0, atol=1e-13 * scale, err_msg=f'order {m}')
+        # Only the six basis functions B_k .. B_{k+5} are nonzero on segment k.
+        outside = np.ones(scaled.shape, dtype=bool)
+        np.put_along_axis(outside, window, False, axis=1)
+        assert np.all(scaled[outside] == 0.0)
+
+
+@pytest.mark.parametrize('duration', [1.0, 2.7])
+def test_greville_points_and_velocity_scales_are_their_definitions(duration):
+    """Knot averages (t_{i+1} + ... + t_{i+5}) / 5 and 5 / (t_{i+6} - t_{i+1}), to the bit."""
+    for breaks in BREAKS:
+        t = duration * np.concatenate((np.zeros(DEGREE), breaks, np.ones(DEGREE)))
+        i = np.arange(len(breaks) - 1 + DEGREE)
+        assert np.array_equal(knots(breaks, duration), t)
+        assert np.array_equal(greville(breaks, duration),
+                              np.mean([t[i + k] for k in range(1, DEGREE + 1)], axis=0))
+        assert np.array_equal(velocity_scale(breaks, duration),
+                              DEGREE / (t[i[:-1] + DEGREE + 1] - t[i[:-1] + 1]))
+
+
+@pytest.mark.parametrize('breaks', BREAKS, ids=lambda b: f'{len(b) - 1}')
+def test_interpolation_solves_the_greville_collocation_system(breaks):
+    """The control points are the dense solution of B_j(x_i) P_j = values_i."""
+    count = len(breaks) - 1 + DEGREE
+    values = np.random.default_rng(count).normal(size=(count, 3))
+    design = BSpline.design_matrix(np.clip(greville(breaks), 0.0, 1.0), knots(breaks),
+                                   DEGREE).toarray()
+    points = interpolate(breaks, 2.5, values)
+    assert points.shape == values.shape
+    np.testing.assert_allclose(design @ points, values, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(points, np.linalg.solve(design, values), rtol=0.0,
+                               atol=1e-10 * np.abs(points).max())
+
+
+def test_interpolation_reproduces_a_spline_on_coarser_nested_knots():
+    """A spline on uniform(7) is one on its refinements: interpolation returns it exactly."""
+    coarse = uniform(7)
+    p = np.random.default_rng(7).normal(size=(len(coarse) - 1 + DEGREE, 2))
+    spline = BSpline(knots(coarse, 2.0), p, DEGREE)
+    t = np.linspace(0.0, 2.0, 301)
+    for fine in (split(coarse, {0, 3, 6}, 4), split(split(coarse, {2}, 1000), {5}, 3)):
+        points = interpolate(fine, 2.0, spline(greville(fine, 2.0)))
+        np.testing.assert_allclose(BSpline(knots(fine, 2.0), points, DEGREE)(t), spline(t),
+                                   rtol=0.0, atol=1e-12 * np.abs(p).max())
+
+
+def reference_rows(matrix, fixed):
+    """Return cols, coefs, ends of a dense matrix's rows on a free column, as laid out."""
+    count = matrix.shape[1]
+    free = count - 2 * fixed
+    cols, coefs, ends = [], [], []
+    for row in matrix:
+        touched = np.flatnonzero(row[fixed:count - fixed])
+        if touched.size == 0:
+            continue
+        # Six consecutive free columns from the first one touched, shifted left at the end.
+        first = min(touched[0], max(free - WIDTH, 0))
+        cols.append([min(first + o, free - 1) for o in range(WIDTH)])
+        coefs.append([row[fixed + first + o] if first + o < free else 0.0
+                      for o in range(WIDTH)])
+        ends.append([row[:fixed].sum(), row[count - fixed:].sum()])
+    return (np.array(cols, dtype=int).reshape(-1, WIDTH),
+            np.array(coefs, dtype=float).reshape(-1, WIDTH),
+            np.array(ends, dtype=float).reshape(-1, 2))
+
+
+POLYGON_BREAKS = [uniform(1), uniform(2), uniform(3), uniform(7), uniform(16),
+                  split(uniform(7), {0, 3, 6}, 4), BREAKS[5], BREAKS[-1]]
+
+
+@pytest.mark.parametrize('fixed', [2, 3])
+@pytest.mark.parametrize('breaks', POLYGON_BREAKS, ids=lambda b: f'{len(b) - 1}')
+def test_polygon_rows_are_the_rows_of_the_dense_polygon_matrices(breaks, fixed):
+    """P = I P and V_j = s_j (P_{j+1} - P_j), s_j = 5 / (t_{j+6} - t_{j+1}), row by row."""
+    count = len(breaks) - 1 + DEGREE
+    t = knots(breaks)
+    j = np.arange(count - 1)
+    speed = np.zeros((count - 1, count))
+    speed[j, j] = -DEGREE / (t[j + DEGREE + 1] - t[j + 1])
+    speed[j, j + 1] = DEGREE / (t[j + DEGREE + 1] - t[j + 1])
+    for got, expected in zip(_polygon_rows.__wrapped__(breaks, fixed),
+                             (reference_rows(np.eye(count), fixed),
+                              reference_rows(speed, fixed))):
+        for a, b in zip(got, expected):
+            assert a.dtype == b.dtype and a.shape == b.shape
+            assert np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
