@@ -16,7 +16,7 @@ import functools
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.polynomial import legendre
-from scipy.interpolate import BSpline
+from scipy.interpolate import BSpline, PPoly
 from scipy.linalg import get_lapack_funcs, LinAlgError
 
 DEGREE = 5
@@ -260,10 +260,17 @@ class QuinticPath:
             out[:, :c.shape[1], 2 * m:2 * m + 2] = c          # the higher powers zero
         return out
 
-    def evaluate(self, p, t, orders=3, packed=None):
+    def piecewise(self, p, orders=3):
+        """Return q and its time derivatives (side by side, orders x 2) as a PPoly in t, s."""
+        # sum_j c_j x^j with x = (t - t_k) / h_k: c_j / h_k^j multiplies (t - t_k)^j.
+        c = self.packed(p, orders) / self.h[:, None, None] ** np.arange(WIDTH)[:, None]
+        return PPoly(np.ascontiguousarray(np.moveaxis(c[:, ::-1], 1, 0)), self.starts,
+                     extrapolate=False)
+
+    def evaluate(self, p, t, orders=3):
         """Return q, qd, qdd (orders of them) at times t, by one Horner pass per segment."""
         seg, x = self.locate(np.atleast_1d(t))
-        c = (self.packed(p, orders) if packed is None else packed)[seg]
+        c = self.packed(p, orders)[seg]
         x = x[:, None]
         value = c[:, -1]
         for k in range(WIDTH - 2, -1, -1):

@@ -147,3 +147,23 @@ def test_polygon_rows_are_the_rows_of_the_dense_polygon_matrices(breaks, fixed):
         for a, b in zip(got, expected):
             assert a.dtype == b.dtype and a.shape == b.shape
             assert np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
+
+
+@pytest.mark.parametrize('index', range(len(BREAKS)))
+def test_the_motion_as_a_ppoly_is_the_b_spline_and_its_derivatives(index):
+    # QuinticPath.piecewise, which plans are sampled with, against scipy's BSpline of the
+    # same control points on [0, 2.5 s], at random times, the breaks and both ends.
+    from rehab_traj_planner.model.patient import NORMAL
+    from rehab_traj_planner.model.postures import POSTURES
+    from rehab_traj_planner.planning import reach_problem
+    from rehab_traj_planner.solvers.spline import QuinticPath
+    breaks = BREAKS[index]
+    path = QuinticPath(reach_problem(NORMAL, POSTURES['S1'], POSTURES['T2'], 2.5), breaks)
+    rng = np.random.default_rng(index)
+    p = rng.normal(size=(path.count, 2))
+    t = np.concatenate((rng.uniform(0.0, 2.5, 200), 2.5 * np.asarray(breaks)))
+    spline = BSpline(knots(breaks, 2.5), p, DEGREE)
+    got = path.piecewise(p)(t)
+    for m in range(3):
+        want = spline.derivative(m)(t) if m else spline(t)
+        assert np.max(np.abs(got[:, 2 * m:2 * m + 2] - want)) <= 1e-11 * np.abs(want).max()
