@@ -264,8 +264,8 @@ class QuinticPath:
         """Return q and its time derivatives (side by side, orders x 2) as a PPoly in t, s."""
         # sum_j c_j x^j with x = (t - t_k) / h_k: c_j / h_k^j multiplies (t - t_k)^j.
         c = self.packed(p, orders) / self.h[:, None, None] ** np.arange(WIDTH)[:, None]
-        return PPoly(np.ascontiguousarray(np.moveaxis(c[:, ::-1], 1, 0)), self.starts,
-                     extrapolate=False)
+        return PPoly.construct_fast(np.ascontiguousarray(np.moveaxis(c[:, ::-1], 1, 0)),
+                                    self.starts, extrapolate=False)   # breaks: increasing
 
     def evaluate(self, p, t, orders=3):
         """Return q, qd, qdd (orders of them) at times t, by one Horner pass per segment."""
