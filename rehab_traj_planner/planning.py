@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from rehab_traj_planner.metrics import joint_overshoot, movement_report
+from rehab_traj_planner.metrics import joint_extremes, joint_overshoot, movement_report
 from rehab_traj_planner.model.dynamics import inverse_dynamics
 from rehab_traj_planner.model.kinematics import (forward_kinematics, hand_speed,
                                                  inverse_kinematics, line_offset,
@@ -177,7 +177,7 @@ def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK, duration=None)
     time-scalable cost such as jerk, an estimate for the torque costs).
     """
     joints = ('shoulder', 'elbow')
-    q_min, q_max = np.min(q, axis=0), np.max(q, axis=0)     # the extremes decide every bound
+    q_min, q_max = joint_extremes(q)             # the extremes decide every bound
     for extreme, excess, word in ((q_min, patient.rom_lower - q_min, 'below'),
                                   (q_max, q_max - patient.rom_upper, 'above')):
         j = int(np.argmax(excess))
@@ -186,7 +186,8 @@ def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK, duration=None)
                 f'the plan takes the {joints[j]} to {math.degrees(extreme[j]):.1f} deg, '
                 f"{word} this patient's range {math.degrees(patient.rom_lower[j]):.0f}.."
                 f'{math.degrees(patient.rom_upper[j]):.0f} deg')
-    peak = np.maximum(np.max(qd, axis=0), -np.min(qd, axis=0))
+    qd_min, qd_max = joint_extremes(qd)
+    peak = np.maximum(qd_max, -qd_min)
     limit = np.asarray(patient.max_joint_velocity, dtype=float)
     for j in range(2):
         if peak[j] > limit[j]:

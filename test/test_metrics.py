@@ -459,3 +459,9 @@ def test_movement_report_of_a_semicircle_at_constant_speed():
     assert (metrics, detour) == (m.trajectory_metrics(t, hand, speed),
                                  m.detour_report(t, hand, speed, q, np.zeros(2),
                                                  np.array([1.0, 0.0])))
+
+
+def test_joint_extremes_are_the_column_minima_and_maxima():
+    q = np.random.default_rng(3).normal(size=(501, 3))
+    low, high = m.joint_extremes(q)
+    assert np.array_equal(low, q.min(axis=0)) and np.array_equal(high, q.max(axis=0))
