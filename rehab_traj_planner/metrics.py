@@ -31,15 +31,11 @@ its first point A to its last point B, with chord ``h = |B - A|``:
   For a path crossing the chord the areas on either side cancel (net area).
 
 Speed-profile metrics: time normalisation, the similarity index SI of Fig. 4f
-(intersection over union of two time-normalised speed profiles), the Pearson
-correlation coefficient (eq. 26) and least-squares regression slope used to
-compare predicted vs. measured curvature indices, and the peak-speed time (in %
-of the movement duration) and mean speed of Fig. 8.
-
-Detour report (beyond the paper, issue 10): how far each joint overshoots the
-interval between its start and goal angles, the hand path length over the
-straight distance (NC of eq. 25), and the share of the duration during which
-the hand dwells, its speed below 5 % of its peak.
+(intersection over union of time-normalised speed profiles), the Pearson r (eq. 26)
+and regression slope of predicted vs. measured indices, the peak-speed time (% of
+the duration) and mean speed of Fig. 8. Detour report (beyond the paper): each
+joint's overshoot beyond its start-goal interval, NC, and the share of the time
+with the hand speed below 5 % of its peak.
 """
 
 import dataclasses
@@ -561,11 +557,8 @@ def joint_overshoot(q, start, goal) -> np.ndarray:
 
 def joint_extremes(q) -> Tuple[np.ndarray, np.ndarray]:
     """Return the smallest and the largest value of each column of (n, k) samples."""
-    # Column by column: NumPy's axis-0 reduction over a few columns is 5x slower.
-    q = np.asarray(q, dtype=float)
-    columns = range(q.shape[1])
-    return (np.array([np.min(q[:, j]) for j in columns]),
-            np.array([np.max(q[:, j]) for j in columns]))
+    q = np.asarray(q, dtype=float)   # by column: an axis-0 reduction over k = 2 is 5x slower
+    return tuple(np.array([f(q[:, j]) for j in range(q.shape[1])]) for f in (np.min, np.max))
 
 
 @dataclasses.dataclass(frozen=True)
