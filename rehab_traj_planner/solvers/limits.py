@@ -122,7 +122,7 @@ def _local_rows(count, fixed, values):
     return cols, coefs, ends
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=8)    # with its band products: about 450 bytes per row
 def _linear_rows(breaks, fixed, finite):
     """
     Return the structure of the linear rows on a knot vector, for the bounds that are finite.
