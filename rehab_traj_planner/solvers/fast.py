@@ -289,15 +289,14 @@ class _CorridorViolation:
 
     def worst(self, x):
         """Return how far inside the corridor the path is at its check times, m (< 0: out)."""
-        return self.rows.radius - float(np.max(np.abs(self.rows._distance(x)[1])))
+        return self.rows.radius - float(np.max(np.abs(self.rows.distance(x))))
 
     def __call__(self, x, order=2):
-        _, d = self.rows._distance(x)
+        d = self.rows.linearize(x) if order else self.rows.distance(x)
         excess = np.maximum(np.abs(d) - self.radius, 0.0)
         value = float(excess @ excess)
         if order == 0:
             return value, None, None, None
-        self.rows.linearize(x)
         c = self.checks
         grad = np.bincount(self.rows.cols[:c].ravel(),
                            (self.rows.coefs[:c] * (2.0 * excess * np.sign(d))[:, None]).ravel(),

@@ -11,12 +11,14 @@ import functools
 import types
 
 import numpy as np
-from rehab_traj_planner.model.kinematics import jacobian, line_offset, start_goal_line
+from rehab_traj_planner.model.kinematics import hand_mirror, start_goal_line
+from rehab_traj_planner.solvers import _corridor_kernel
 from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_scale, WIDTH
 from scipy.sparse import csc_matrix, csr_matrix
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 SPEED_MARGIN = 1e-9       # relative: the speed rows stay this far below the limit (round-off)
+_NO_GRADIENT = np.empty(0)
 
 
 def _band_pattern(cols, size):
@@ -32,7 +34,8 @@ class _Rows:
     Inequality rows g(x) <= b on the free variables, each with a few neighbouring entries.
 
     ``cols`` (R, W) ascending and ``coefs`` (R, W) hold the Jacobian of g;
-    padding entries have coefficient 0.
+    padding entries have coefficient 0. Each kind adds its G^T diag(sigma) G to
+    a band matrix its own way (add_weighted).
     """
 
     def __len__(self):
@@ -49,33 +52,6 @@ class _Rows:
         """Return G^T y."""
         return np.bincount(self.cols.ravel(), (self.coefs * y[:, None]).ravel(),
                            minlength=self.size)
-
-    paired = False     # rows r + R are the negatives of rows r: one product serves both
-
-    def add_weighted(self, band, sigma):
-        """Add G^T diag(sigma) G to an upper band matrix in place."""
-        if self.paired:
-            half = len(self) // 2
-            sigma = sigma[:half] + sigma[half:]
-        a, b, once, flat = self._pattern
-        rows = np.flatnonzero(sigma)
-        if rows.size < sigma.size // 2:     # phase one weights the violated rows only
-            values = self._products(a, b, once, rows) * sigma[rows, None]
-            flat = flat.reshape(sigma.size, -1)[rows].ravel()
-        else:
-            values = self._products(a, b, once, slice(0, sigma.size)) * sigma[:, None]
-        band += np.bincount(flat, values.ravel(), minlength=band.size).reshape(band.shape)
-
-    @functools.cached_property
-    def _pattern(self):
-        """Return where each product G_ra G_rb lands in the band (the columns never change)."""
-        return _band_pattern(self.cols[:len(self) // 2] if self.paired else self.cols,
-                             self.size)
-
-    def _products(self, a, b, once, rows=slice(None)):
-        """Return the coefficient products G_ra G_rb of rows (a repeated column once)."""
-        coefs = self.coefs[rows]
-        return coefs[:, a] * coefs[:, b] * once[rows]
 
 
 @functools.lru_cache(maxsize=64)
@@ -236,8 +212,6 @@ class CorridorLimits(_Rows):
     ones, at least 2), linearised (Gauss-Newton) each step.
     """
 
-    paired = True
-
     def __init__(self, path):
         problem = path.problem
         self.path, self.size = path, 2 * path.free
@@ -249,33 +223,39 @@ class CorridorLimits(_Rows):
         self.seg = np.repeat(np.arange(n), counts)
         first = np.repeat(np.cumsum(counts) - counts, counts)
         x = (np.arange(self.seg.size) - first + 0.5) / counts[self.seg]
-        self.basis = path.basis(self.seg, x, 1)[0]                           # (c, 6)
-        self._stacked = (self.basis.reshape(n, CORRIDOR_CHECKS, WIDTH)
-                         if np.all(counts == CORRIDOR_CHECKS) else None)
+        self.basis = np.ascontiguousarray(path.basis(self.seg, x, 1)[0])     # (c, 6)
+        origin, normal = self.line
+        self._line = np.array([*problem.arm.length, hand_mirror(problem.arm)[0], *origin,
+                               *normal])
         local = 2 * self.seg[:, None] + np.arange(LOCAL) - 2 * path.fixed
-        self._inside = (local >= 0) & (local < self.size)
         self.cols = np.tile(np.clip(local, 0, self.size - 1), (2, 1))
         self.coefs = np.zeros(self.cols.shape)
+        self._gradient = np.zeros((self.seg.size, LOCAL))     # of the upper rows, at x
         self.segment = np.tile(self.seg, 2)
 
-    def _distance(self, x):
-        p = self.path.full(x)
-        q = (self.path.values(p, self.seg, [self.basis])[0] if self._stacked is None else
-             self.path.values_everywhere(p, self._stacked, 1)[:, 0])
-        problem = self.path.problem
-        return q, line_offset(problem.arm, problem.start, problem.goal, q, self.line)
+    def distance(self, x, gradient=_NO_GRADIENT):
+        """Return the hand's signed distance from the start-goal line at the check times, m."""
+        d = np.empty(self.seg.size)
+        _corridor_kernel.distances(self._line, self.path.full(x), self.seg, self.basis,
+                                   self.path.fixed, self.size, d, gradient)
+        return d
 
     def slack(self, x):
         """Return r - d and r + d at the check times."""
-        _, d = self._distance(x)
+        d = self.distance(x)
         return np.concatenate((self.radius - d, self.radius + d))
 
     def linearize(self, x):
-        """dd/dP_local = n^T J_hand(q) B."""
-        q, _ = self._distance(x)
-        grad = np.einsum('i,nij->nj', self.line[1], jacobian(self.path.problem.arm, q))
-        local = (self.basis[:, :, None] * grad[:, None, :]).reshape(-1, LOCAL) * self._inside
-        self.coefs = np.concatenate((local, -local))
+        """Set dd/dP_local = n^T J_hand(q) B (0 on fixed control points); return d."""
+        d = self.distance(x, self._gradient)
+        self.coefs = np.concatenate((self._gradient, -self._gradient))
+        return d
+
+    def add_weighted(self, band, sigma):
+        """Add G^T diag(sigma) G to an upper band matrix in place (mirrored rows share G_r)."""
+        half = len(self) // 2
+        _corridor_kernel.gram(self.seg, self.path.fixed, self._gradient,
+                              sigma[:half] + sigma[half:], band)
 
 
 class Limits:

@@ -1,0 +1,180 @@
+/*
+ * The hand-corridor rows of solvers.limits at their check times, compiled: the hand's
+ * signed distance d = n . (hand(q) - hand0) from the start-goal line (eq. 1), its
+ * gradient n^T J(q) B on the 12 local control-point variables (eq. 23), and
+ * G^T diag(sigma) G of those rows into LAPACK upper band storage. As
+ * model.kinematics.line_offset and jacobian, which test/solvers checks this against.
+ *
+ * A check on segment s sits at q = sum_a B_a P_{s+a}; its local variable 2 a + j is
+ * the free variable 2 (s + a) + j - 2 fixed, when that one is free.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+#define WIDTH 6
+#define LOCAL 12
+#define BAND 11
+
+typedef struct {
+    double l1, l2, mirror, ox, oy, nx, ny;
+} Line;
+
+static int
+read_line(Py_buffer *b, Line *line)
+{
+    if (b->len != 7 * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError,
+                        "line: 7 doubles (l1, l2, mirror x, origin x, y, normal x, y)");
+        return -1;
+    }
+    const double *v = b->buf;
+    *line = (Line){v[0], v[1], v[2], v[3], v[4], v[5], v[6]};
+    return 0;
+}
+
+/* d at a check, and with grad != NULL dd/dq (n^T J). */
+static double
+offset(const Line *line, const double *basis, const double *loc, double grad[2])
+{
+    double q1 = 0.0, q2 = 0.0;
+    for (int a = 0; a < WIDTH; a++) {
+        q1 += basis[a] * loc[2 * a];
+        q2 += basis[a] * loc[2 * a + 1];
+    }
+    const double s1 = sin(q1), c1 = cos(q1), s12 = sin(q1 + q2), c12 = cos(q1 + q2);
+    const double x = line->mirror * (line->l1 * c1 + line->l2 * c12);
+    const double y = line->l1 * s1 + line->l2 * s12;
+    if (grad != NULL) {
+        const double nx = line->nx * line->mirror, ny = line->ny;
+        grad[0] = nx * (-line->l1 * s1 - line->l2 * s12) + ny * (line->l1 * c1 + line->l2 * c12);
+        grad[1] = nx * (-line->l2 * s12) + ny * (line->l2 * c12);
+    }
+    return (x - line->ox) * line->nx + (y - line->oy) * line->ny;
+}
+
+static int
+check_sizes(Py_ssize_t points, Py_ssize_t n, Py_buffer *seg, Py_buffer *basis)
+{
+    const long long *s = seg->buf;
+    if (seg->len != n * (Py_ssize_t)sizeof(long long)
+        || basis->len != n * WIDTH * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "corridor: inconsistent sizes");
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (s[i] < 0 || s[i] + WIDTH > points) {
+            PyErr_SetString(PyExc_ValueError, "corridor: segment out of range");
+            return -1;
+        }
+    return 0;
+}
+
+/*
+ * distances(line, p, seg, basis, fixed, size, d, coefs): d at every check and, unless
+ * coefs is empty, its gradient on the check's 12 local variables (n x 12).
+ */
+static PyObject *
+distances(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer b[6];
+    Py_ssize_t fixed, size;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*", &b[0], &b[1], &b[2], &b[3], &fixed, &size,
+                          &b[4], &b[5]))
+        return NULL;
+    PyObject *result = NULL;
+    Line line;
+    const Py_ssize_t n = b[4].len / (Py_ssize_t)sizeof(double);
+    const Py_ssize_t points = b[1].len / (2 * (Py_ssize_t)sizeof(double));
+    if (read_line(&b[0], &line) < 0 || check_sizes(points, n, &b[2], &b[3]) < 0)
+        goto done;
+    const int with_gradient = b[5].len > 0;
+    if (with_gradient && b[5].len != n * LOCAL * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "corridor: inconsistent sizes");
+        goto done;
+    }
+    const double *p = b[1].buf, *basis = b[3].buf;
+    const long long *seg = b[2].buf;
+    double *d = b[4].buf, *coefs = b[5].buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double grad[2];
+        const double *bas = basis + i * WIDTH;
+        d[i] = offset(&line, bas, p + 2 * seg[i], with_gradient ? grad : NULL);
+        if (!with_gradient)
+            continue;
+        for (int k = 0; k < LOCAL; k++) {
+            const Py_ssize_t var = 2 * (seg[i] - fixed) + k;     /* free variable, if any */
+            coefs[i * LOCAL + k] = (var >= 0 && var < size) ? bas[k / 2] * grad[k % 2] : 0.0;
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    for (int i = 0; i < 6; i++)
+        PyBuffer_Release(&b[i]);
+    return result;
+}
+
+/* gram(seg, fixed, coefs, sigma, band): band += G^T diag(sigma) G of the rows. */
+static PyObject *
+gram(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer b[4];
+    Py_ssize_t fixed;
+    if (!PyArg_ParseTuple(args, "y*ny*y*w*", &b[0], &fixed, &b[1], &b[2], &b[3]))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = b[2].len / (Py_ssize_t)sizeof(double);
+    const Py_ssize_t size = b[3].len / ((BAND + 1) * (Py_ssize_t)sizeof(double));
+    if (b[0].len != n * (Py_ssize_t)sizeof(long long)
+        || b[1].len != n * LOCAL * (Py_ssize_t)sizeof(double)
+        || b[3].len != (BAND + 1) * size * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "corridor: inconsistent sizes");
+        goto done;
+    }
+    const long long *seg = b[0].buf;
+    const double *coefs = b[1].buf, *sigma = b[2].buf;
+    double *band = b[3].buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (sigma[i] == 0.0)
+            continue;
+        const double *g = coefs + i * LOCAL;
+        const Py_ssize_t base = 2 * (seg[i] - fixed);
+        for (int k = 0; k < LOCAL; k++) {
+            const Py_ssize_t col = base + k;
+            if (col < 0 || col >= size)
+                continue;
+            for (int r = k > BAND ? k - BAND : 0; r <= k; r++)
+                if (base + r >= 0)
+                    band[(BAND + r - k) * size + col] += sigma[i] * g[r] * g[k];
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    for (int i = 0; i < 4; i++)
+        PyBuffer_Release(&b[i]);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"distances", distances, METH_VARARGS,
+     "distances(line, p, seg, basis, fixed, size, d, coefs): the hand's distance from the\n"
+     "line at the checks and, unless coefs is empty, its gradient on their 12 local\n"
+     "variables (0 on fixed control points)."},
+    {"gram", gram, METH_VARARGS,
+     "gram(seg, fixed, coefs, sigma, band): add G^T diag(sigma) G (upper band storage)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    .m_base = PyModuleDef_HEAD_INIT,
+    .m_name = "_corridor_kernel",
+    .m_doc = "Compiled hand-corridor rows (solvers.limits.CorridorLimits).",
+    .m_size = -1,
+    .m_methods = methods,
+};
+
+PyMODINIT_FUNC
+PyInit__corridor_kernel(void)
+{
+    return PyModule_Create(&module);
+}

@@ -1,0 +1,78 @@
+"""The compiled hand-corridor rows (_corridor_kernel.c) against model.kinematics."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from rehab_traj_planner.model.arm import ArmParameters
+from rehab_traj_planner.model.kinematics import jacobian, line_offset
+from rehab_traj_planner.model.patient import NORMAL
+from rehab_traj_planner.model.postures import POSTURES
+from rehab_traj_planner.planning import reach_problem
+from rehab_traj_planner.solvers import _corridor_kernel
+from rehab_traj_planner.solvers.limits import CorridorLimits
+from rehab_traj_planner.solvers.spline import QuinticPath, split, uniform
+
+
+def corridor(side, zero_acceleration=False):
+    """Return corridor rows on a refined knot vector and random free control points."""
+    patient = dataclasses.replace(NORMAL, arm=ArmParameters(side=side), hand_corridor=0.05)
+    problem = reach_problem(patient, POSTURES['S1'], POSTURES['T2'], 1.3)
+    path = QuinticPath(problem, split(uniform(9), {0, 4}, 4), zero_acceleration)
+    rng = np.random.default_rng(len(side))
+    x = path.free_of(np.linspace(problem.start, problem.goal, path.count))
+    return CorridorLimits(path), x + rng.normal(0.0, 0.05, x.size)
+
+
+@pytest.mark.parametrize('side', ['right', 'left'])
+@pytest.mark.parametrize('zero_acceleration', [False, True])
+def test_distances_and_gradients_are_those_of_the_kinematics(side, zero_acceleration):
+    rows, x = corridor(side, zero_acceleration)
+    path, problem = rows.path, rows.path.problem
+    p = path.full(x)
+    q = path.values(p, rows.seg, [rows.basis])[0]
+    d = line_offset(problem.arm, problem.start, problem.goal, q)
+    assert np.abs(rows.distance(x) - d).max() <= 1e-15
+    assert np.abs(rows.linearize(x) - d).max() <= 1e-15
+    # dd/dP = n^T J(q) B on each check's control points, where they are free.
+    along = np.einsum('i,nij->nj', rows.line[1], jacobian(problem.arm, q))
+    dense = np.zeros((rows.seg.size, p.size))
+    for i, s in enumerate(rows.seg):
+        for a in range(6):
+            dense[i, 2 * (s + a):2 * (s + a) + 2] = rows.basis[i, a] * along[i]
+    dense = dense[:, 2 * path.fixed:p.size - 2 * path.fixed]
+    got = np.zeros_like(dense)
+    np.add.at(got, (np.arange(rows.seg.size)[:, None], rows.cols[:rows.seg.size]),
+              rows.coefs[:rows.seg.size])
+    assert np.abs(got - dense).max() <= 1e-14
+    assert np.array_equal(rows.coefs[rows.seg.size:], -rows.coefs[:rows.seg.size])
+
+
+def test_the_gradient_is_the_derivative_of_the_distance():
+    rows, x = corridor('right')
+    rows.linearize(x)
+    h = 1e-6
+    steps = np.eye(x.size) * h
+    numeric = np.column_stack([(rows.distance(x + e) - rows.distance(x - e)) / (2 * h)
+                               for e in steps])
+    exact = np.zeros_like(numeric)
+    n = rows.seg.size
+    np.add.at(exact, (np.arange(n)[:, None], rows.cols[:n]), rows.coefs[:n])
+    assert np.abs(exact - numeric).max() <= 1e-8 * np.abs(exact).max()
+
+
+def test_inconsistent_buffers_are_an_error_not_a_crash():
+    rows, x = corridor('right')
+    p = rows.path.full(x)
+    d, none, fixed, size = np.empty(rows.seg.size), np.empty(0), rows.path.fixed, rows.size
+    with pytest.raises(ValueError, match='line'):
+        _corridor_kernel.distances(rows._line[:6], p, rows.seg, rows.basis, fixed, size, d, none)
+    with pytest.raises(ValueError, match='segment out of range'):
+        _corridor_kernel.distances(rows._line, p, rows.seg + 4, rows.basis, fixed, size, d, none)
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        _corridor_kernel.distances(rows._line, p, rows.seg, rows.basis, fixed, size, d[1:], none)
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        _corridor_kernel.distances(rows._line, p, rows.seg, rows.basis, fixed, size, d, d)
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        _corridor_kernel.gram(rows.seg, rows.path.fixed, rows._gradient,
+                              np.ones(rows.seg.size), np.zeros((12, 5)).ravel()[1:])
