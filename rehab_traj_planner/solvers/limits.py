@@ -12,30 +12,21 @@ import types
 
 import numpy as np
 from rehab_traj_planner.model.kinematics import hand_mirror, start_goal_line
-from rehab_traj_planner.solvers import _corridor_kernel
-from rehab_traj_planner.solvers.spline import BAND, LOCAL, velocity_scale, WIDTH
-from scipy.sparse import csc_matrix, csr_matrix
+from rehab_traj_planner.solvers import _limits_kernel
+from rehab_traj_planner.solvers.spline import LOCAL, velocity_scale, WIDTH
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 SPEED_MARGIN = 1e-9       # relative: the speed rows stay this far below the limit (round-off)
 _NO_GRADIENT = np.empty(0)
-
-
-def _band_pattern(cols, size):
-    """Return a, b, once, flat: rows' products G_ra G_rb (a <= b) land at flat in the band."""
-    a, b = np.triu_indices(cols.shape[1])
-    repeat = (cols[:, a] == cols[:, b]) & (a != b)[None, :]     # a repeated column counts once
-    flat = (BAND + cols[:, a] - cols[:, b]) * size + cols[:, b]
-    return a, b, ~repeat, flat.ravel()
+_APPLY, _TRANSPOSE, _GRAM = 0, 1, 2   # the modes of _limits_kernel.rows
 
 
 class _Rows:
     """
     Inequality rows g(x) <= b on the free variables, each with a few neighbouring entries.
 
-    ``cols`` (R, W) ascending and ``coefs`` (R, W) hold the Jacobian of g;
-    padding entries have coefficient 0. Each kind adds its G^T diag(sigma) G to
-    a band matrix its own way (add_weighted).
+    ``cols`` (R, W) ascending (int64) and ``coefs`` (R, W) hold the Jacobian of g;
+    padding entries have coefficient 0. The products are compiled (_limits_kernel.c).
     """
 
     def __len__(self):
@@ -46,12 +37,19 @@ class _Rows:
 
     def direction(self, dx):
         """Return G dx."""
-        return np.sum(self.coefs * dx[self.cols], axis=1)
+        out = np.empty(len(self))
+        _limits_kernel.rows(_APPLY, self.cols, self.coefs, dx, out)
+        return out
 
     def transpose(self, y):
         """Return G^T y."""
-        return np.bincount(self.cols.ravel(), (self.coefs * y[:, None]).ravel(),
-                           minlength=self.size)
+        out = np.zeros(self.size)
+        _limits_kernel.rows(_TRANSPOSE, self.cols, self.coefs, y, out)
+        return out
+
+    def add_weighted(self, band, sigma):
+        """Add G^T diag(sigma) G to an upper band matrix in place."""
+        _limits_kernel.rows(_GRAM, self.cols, self.coefs, sigma, band)
 
 
 @functools.lru_cache(maxsize=64)
@@ -98,14 +96,14 @@ def _local_rows(count, fixed, values):
     return cols, coefs, ends
 
 
-@functools.lru_cache(maxsize=8)    # with its band products: about 450 bytes per row
+@functools.lru_cache(maxsize=16)    # about 110 bytes per row
 def _linear_rows(breaks, fixed, finite):
     """
     Return the structure of the linear rows on a knot vector, for the bounds that are finite.
 
     ``finite`` flags (joint, position or velocity, upper or lower) in that order.
-    The coefficients are for a unit duration and with the row's sign; the rest
-    (cols, products, band pattern) does not depend on the problem's values.
+    The coefficients are for a unit duration and with the row's sign; the columns
+    do not depend on the problem's values.
     """
     polygons = _polygon_rows(breaks, fixed)
     meta = [(j, kind, side) for j in range(2) for kind in range(2) for side in range(2)
@@ -116,20 +114,12 @@ def _linear_rows(breaks, fixed, finite):
 
     def stacked(pick, width):
         return np.concatenate([pick(*m) for m in meta] + [np.zeros((0, width))])
-    cols = stacked(lambda j, k, _: 2 * polygons[k][0] + j, WIDTH).astype(int)
+    cols = stacked(lambda j, k, _: 2 * polygons[k][0] + j, WIDTH).astype(np.int64)
     coefs = stacked(lambda _, k, __: polygons[k][1], WIDTH) * sign[:, None]
     ends = stacked(lambda _, k, __: polygons[k][2], 2)
     return types.SimpleNamespace(
         cols=cols, coefs=coefs, ends=ends, joint=joint, velocity=kind == 1, side=side,
-        sign=sign, segment=np.clip(cols[:, 0] // 2 + fixed, 0, len(breaks) - 2), gram=None)
-
-
-def _unit_gram(rows, size):
-    """Return (cached in rows) the band pattern and the products G_ra G_rb for a unit duration."""
-    if rows.gram is None:
-        a, b, once, flat = _band_pattern(rows.cols, size)
-        rows.gram = flat, rows.coefs[:, a] * rows.coefs[:, b] * once
-    return rows.gram
+        sign=sign, segment=np.clip(cols[:, 0] // 2 + fixed, 0, len(breaks) - 2))
 
 
 class LinearLimits(_Rows):
@@ -151,8 +141,7 @@ class LinearLimits(_Rows):
         speed = np.full(2, np.inf) if vmax is None else vmax * (1.0 - SPEED_MARGIN)
         # Bound per (joint, position or velocity, upper or lower side).
         bound = np.array([[[upper[j], lower[j]], [speed[j], -speed[j]]] for j in range(2)])
-        self._rows = rows = _linear_rows(path.breaks, path.fixed,
-                                         tuple(np.isfinite(bound).ravel()))
+        rows = _linear_rows(path.breaks, path.fixed, tuple(np.isfinite(bound).ravel()))
         self.cols, self.segment = rows.cols, rows.segment
         # Velocity rows scale by 1 / duration (velocity_scale is for a unit duration).
         scale = np.where(rows.velocity, 1.0 / problem.duration, 1.0)
@@ -160,7 +149,6 @@ class LinearLimits(_Rows):
         ends = np.stack((problem.start, problem.goal), axis=1)[rows.joint]      # (R, 2)
         self.bounds = rows.sign * (bound[rows.joint, rows.velocity.astype(int), rows.side]
                                    - scale * np.sum(rows.ends * ends, axis=1))
-        self._scale = scale
         # Box rows are simple bounds +-x_i <= b: one coefficient, +-1.
         nonzero = self.coefs != 0.0
         self.simple = (nonzero.sum(axis=1) == 1) & (np.abs(self.coefs).sum(axis=1) == 1.0)
@@ -169,39 +157,9 @@ class LinearLimits(_Rows):
         self.simple_var = self.cols[index, pick]
         self.simple_sign = self.coefs[index, pick]
 
-    # The rows never change: G, and the map from sigma to the bands of G^T diag(sigma) G,
-    # as sparse matrices (one sparse product per use).
-
-    @functools.cached_property
-    def _matrix(self):
-        width = self.cols.shape[1]
-        g = csr_matrix((self.coefs.ravel(), self.cols.ravel(),
-                        np.arange(0, width * len(self) + 1, width)), shape=(len(self), self.size))
-        return g, g.T
-
-    @functools.cached_property
-    def _gram(self):
-        flat, unit = _unit_gram(self._rows, self.size)
-        products = unit * (self._scale ** 2)[:, None]
-        return csc_matrix((products.ravel(), flat, np.arange(0, products.size + 1,
-                                                             products.shape[1])),
-                          shape=((BAND + 1) * self.size, len(self)))
-
     def slack(self, x):
         """Return b - G x."""
-        return self.bounds - self._matrix[0] @ x
-
-    def direction(self, dx):
-        """Return G dx."""
-        return self._matrix[0] @ dx
-
-    def transpose(self, y):
-        """Return G^T y."""
-        return self._matrix[1] @ y
-
-    def add_weighted(self, band, sigma):
-        """Add G^T diag(sigma) G to an upper band matrix in place."""
-        band += (self._gram @ sigma).reshape(band.shape)
+        return self.bounds - self.direction(x)
 
 
 class CorridorLimits(_Rows):
@@ -236,8 +194,8 @@ class CorridorLimits(_Rows):
     def distance(self, x, gradient=_NO_GRADIENT):
         """Return the hand's signed distance from the start-goal line at the check times, m."""
         d = np.empty(self.seg.size)
-        _corridor_kernel.distances(self._line, self.path.full(x), self.seg, self.basis,
-                                   self.path.fixed, self.size, d, gradient)
+        _limits_kernel.distances(self._line, self.path.full(x), self.seg, self.basis,
+                                 self.path.fixed, self.size, d, gradient)
         return d
 
     def slack(self, x):
@@ -254,8 +212,8 @@ class CorridorLimits(_Rows):
     def add_weighted(self, band, sigma):
         """Add G^T diag(sigma) G to an upper band matrix in place (mirrored rows share G_r)."""
         half = len(self) // 2
-        _corridor_kernel.gram(self.seg, self.path.fixed, self._gradient,
-                              sigma[:half] + sigma[half:], band)
+        _limits_kernel.rows(_GRAM, self.cols[:half], self._gradient,
+                            sigma[:half] + sigma[half:], band)
 
 
 class Limits:

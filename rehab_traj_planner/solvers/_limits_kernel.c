@@ -1,12 +1,14 @@
 /*
- * The hand-corridor rows of solvers.limits at their check times, compiled: the hand's
- * signed distance d = n . (hand(q) - hand0) from the start-goal line (eq. 1), its
- * gradient n^T J(q) B on the 12 local control-point variables (eq. 23), and
- * G^T diag(sigma) G of those rows into LAPACK upper band storage. As
- * model.kinematics.line_offset and jacobian, which test/solvers checks this against.
+ * The rows of solvers.limits, compiled. Rows g(x) <= b touch a few neighbouring free
+ * variables: cols (R, W) ascending, coefs (R, W), padding entries of coefficient 0.
+ * For them: G x, G^T y and G^T diag(sigma) G into LAPACK upper band storage.
  *
- * A check on segment s sits at q = sum_a B_a P_{s+a}; its local variable 2 a + j is
- * the free variable 2 (s + a) + j - 2 fixed, when that one is free.
+ * And the hand-corridor rows at their check times: the hand's signed distance
+ * d = n . (hand(q) - hand0) from the start-goal line (eq. 1) and its gradient
+ * n^T J(q) B on the 12 local control-point variables (eq. 23), as
+ * model.kinematics.line_offset and jacobian, which test/solvers checks this against.
+ * A check on segment s sits at q = sum_a B_a P_{s+a}; its local variable 2 a + j is the
+ * free variable 2 (s + a) + j - 2 fixed, when that one is free.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -114,38 +116,73 @@ done:
     return result;
 }
 
-/* gram(seg, fixed, coefs, sigma, band): band += G^T diag(sigma) G of the rows. */
-static PyObject *
-gram(PyObject *Py_UNUSED(self), PyObject *args)
+/* The rows' shape (R, W) from cols and coefs, checked against each other and size. */
+static int
+rows_shape(Py_buffer *cols, Py_buffer *coefs, Py_ssize_t rows, Py_ssize_t size, int *width)
 {
+    const Py_ssize_t entries = coefs->len / (Py_ssize_t)sizeof(double);
+    if (rows <= 0 || entries % rows != 0 || cols->len != entries * (Py_ssize_t)sizeof(long long)) {
+        PyErr_SetString(PyExc_ValueError, "rows: inconsistent sizes");
+        return -1;
+    }
+    *width = (int)(entries / rows);
+    const long long *c = cols->buf;
+    for (Py_ssize_t i = 0; i < entries; i++)
+        if (c[i] < 0 || c[i] >= size || (i % *width && c[i] < c[i - 1])
+            || c[i] - c[i - i % *width] > BAND) {
+            PyErr_SetString(PyExc_ValueError, "rows: columns out of range or not ascending");
+            return -1;
+        }
+    return 0;
+}
+
+enum { APPLY = 0, TRANSPOSE = 1, GRAM = 2 };
+
+/*
+ * rows(mode, cols, coefs, v, out): G x into out (APPLY, v = x), out += G^T y
+ * (TRANSPOSE, v = y), or out += G^T diag(sigma) G in upper band storage (GRAM, v = sigma).
+ */
+static PyObject *
+rows(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    int mode, width;
     Py_buffer b[4];
-    Py_ssize_t fixed;
-    if (!PyArg_ParseTuple(args, "y*ny*y*w*", &b[0], &fixed, &b[1], &b[2], &b[3]))
+    if (!PyArg_ParseTuple(args, "iy*y*y*w*", &mode, &b[0], &b[1], &b[2], &b[3]))
         return NULL;
     PyObject *result = NULL;
-    const Py_ssize_t n = b[2].len / (Py_ssize_t)sizeof(double);
-    const Py_ssize_t size = b[3].len / ((BAND + 1) * (Py_ssize_t)sizeof(double));
-    if (b[0].len != n * (Py_ssize_t)sizeof(long long)
-        || b[1].len != n * LOCAL * (Py_ssize_t)sizeof(double)
-        || b[3].len != (BAND + 1) * size * (Py_ssize_t)sizeof(double)) {
-        PyErr_SetString(PyExc_ValueError, "corridor: inconsistent sizes");
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
+    const Py_ssize_t n = (mode == APPLY ? b[3].len : b[2].len) / dsz;   /* rows */
+    const Py_ssize_t size = mode == APPLY ? b[2].len / dsz
+                            : mode == TRANSPOSE ? b[3].len / dsz : b[3].len / ((BAND + 1) * dsz);
+    if (mode < APPLY || mode > GRAM || (mode == GRAM && b[3].len != (BAND + 1) * size * dsz)) {
+        PyErr_SetString(PyExc_ValueError, "rows: inconsistent sizes");
         goto done;
     }
-    const long long *seg = b[0].buf;
-    const double *coefs = b[1].buf, *sigma = b[2].buf;
-    double *band = b[3].buf;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        if (sigma[i] == 0.0)
-            continue;
-        const double *g = coefs + i * LOCAL;
-        const Py_ssize_t base = 2 * (seg[i] - fixed);
-        for (int k = 0; k < LOCAL; k++) {
-            const Py_ssize_t col = base + k;
-            if (col < 0 || col >= size)
-                continue;
-            for (int r = k > BAND ? k - BAND : 0; r <= k; r++)
-                if (base + r >= 0)
-                    band[(BAND + r - k) * size + col] += sigma[i] * g[r] * g[k];
+    if (n > 0 && rows_shape(&b[0], &b[1], n, size, &width) < 0)
+        goto done;
+    const long long *cols = b[0].buf;
+    const double *coefs = b[1].buf, *v = b[2].buf;
+    double *out = b[3].buf;
+    for (Py_ssize_t r = 0; r < n; r++) {
+        const double *g = coefs + r * width;
+        const long long *c = cols + r * width;
+        if (mode == APPLY) {
+            double total = 0.0;
+            for (int k = 0; k < width; k++)
+                total += g[k] * v[c[k]];
+            out[r] = total;
+        } else if (mode == TRANSPOSE) {
+            for (int k = 0; k < width; k++)
+                out[c[k]] += g[k] * v[r];
+        } else if (v[r] != 0.0) {
+            for (int k = 0; k < width; k++) {
+                if (g[k] == 0.0)
+                    continue;
+                for (int a = 0; a <= k; a++)      /* a column listed twice: both products */
+                    if (g[a] != 0.0)
+                        out[(BAND + c[a] - c[k]) * size + c[k]] +=
+                            (a < k && c[a] == c[k] ? 2.0 : 1.0) * v[r] * g[k] * g[a];
+            }
         }
     }
     result = Py_NewRef(Py_None);
@@ -160,21 +197,22 @@ static PyMethodDef methods[] = {
      "distances(line, p, seg, basis, fixed, size, d, coefs): the hand's distance from the\n"
      "line at the checks and, unless coefs is empty, its gradient on their 12 local\n"
      "variables (0 on fixed control points)."},
-    {"gram", gram, METH_VARARGS,
-     "gram(seg, fixed, coefs, sigma, band): add G^T diag(sigma) G (upper band storage)."},
+    {"rows", rows, METH_VARARGS,
+     "rows(mode, cols, coefs, v, out): G x (mode 0), out += G^T y (1) or\n"
+     "out += G^T diag(sigma) G in upper band storage (2)."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     .m_base = PyModuleDef_HEAD_INIT,
-    .m_name = "_corridor_kernel",
-    .m_doc = "Compiled hand-corridor rows (solvers.limits.CorridorLimits).",
+    .m_name = "_limits_kernel",
+    .m_doc = "Compiled rows of solvers.limits: G x, G^T y, G^T diag(sigma) G, the corridor.",
     .m_size = -1,
     .m_methods = methods,
 };
 
 PyMODINIT_FUNC
-PyInit__corridor_kernel(void)
+PyInit__limits_kernel(void)
 {
     return PyModule_Create(&module);
 }

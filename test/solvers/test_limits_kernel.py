@@ -1,4 +1,4 @@
-"""The compiled hand-corridor rows (_corridor_kernel.c) against model.kinematics."""
+"""The compiled hand-corridor rows (_limits_kernel.c) against model.kinematics."""
 
 import dataclasses
 
@@ -9,7 +9,7 @@ from rehab_traj_planner.model.kinematics import jacobian, line_offset
 from rehab_traj_planner.model.patient import NORMAL
 from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.planning import reach_problem
-from rehab_traj_planner.solvers import _corridor_kernel
+from rehab_traj_planner.solvers import _limits_kernel
 from rehab_traj_planner.solvers.limits import CorridorLimits
 from rehab_traj_planner.solvers.spline import QuinticPath, split, uniform
 
@@ -66,13 +66,44 @@ def test_inconsistent_buffers_are_an_error_not_a_crash():
     p = rows.path.full(x)
     d, none, fixed, size = np.empty(rows.seg.size), np.empty(0), rows.path.fixed, rows.size
     with pytest.raises(ValueError, match='line'):
-        _corridor_kernel.distances(rows._line[:6], p, rows.seg, rows.basis, fixed, size, d, none)
+        _limits_kernel.distances(rows._line[:6], p, rows.seg, rows.basis, fixed, size, d, none)
     with pytest.raises(ValueError, match='segment out of range'):
-        _corridor_kernel.distances(rows._line, p, rows.seg + 4, rows.basis, fixed, size, d, none)
+        _limits_kernel.distances(rows._line, p, rows.seg + 4, rows.basis, fixed, size, d, none)
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        _corridor_kernel.distances(rows._line, p, rows.seg, rows.basis, fixed, size, d[1:], none)
+        _limits_kernel.distances(rows._line, p, rows.seg, rows.basis, fixed, size, d[1:], none)
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        _corridor_kernel.distances(rows._line, p, rows.seg, rows.basis, fixed, size, d, d)
+        _limits_kernel.distances(rows._line, p, rows.seg, rows.basis, fixed, size, d, d)
+    cols, coefs = rows.cols, rows.coefs
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        _corridor_kernel.gram(rows.seg, rows.path.fixed, rows._gradient,
-                              np.ones(rows.seg.size), np.zeros((12, 5)).ravel()[1:])
+        _limits_kernel.rows(2, cols, coefs, np.ones(len(rows)), np.zeros((12, 5)).ravel()[1:])
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        _limits_kernel.rows(0, cols, coefs[1:], x, np.empty(len(rows)))
+    with pytest.raises(ValueError, match='out of range'):
+        _limits_kernel.rows(1, cols, coefs, np.ones(len(rows)), np.zeros(size - 1))
+
+
+def test_row_products_are_the_dense_ones_with_a_column_listed_twice():
+    # G x, G^T y and G^T diag(sigma) G of random rows, one of which lists a column twice.
+    rng = np.random.default_rng(5)
+    size, rows = 30, 40
+    first = rng.integers(0, size - 6, rows)
+    cols = np.minimum(first[:, None] + np.sort(rng.integers(0, 8, (rows, 6)), axis=1),
+                      size - 1)
+    cols[0] = [3, 4, 4, 5, 6, 7]
+    coefs = rng.normal(size=(rows, 6))
+    dense = np.zeros((rows, size))
+    np.add.at(dense, (np.arange(rows)[:, None], cols), coefs)
+    x, y, sigma = rng.normal(size=size), rng.normal(size=rows), rng.uniform(0.0, 2.0, rows)
+    out = np.empty(rows)
+    _limits_kernel.rows(0, cols, coefs, x, out)
+    assert np.allclose(out, dense @ x, rtol=1e-13, atol=1e-13)
+    back = np.zeros(size)
+    _limits_kernel.rows(1, cols, coefs, y, back)
+    assert np.allclose(back, dense.T @ y, rtol=1e-13, atol=1e-13)
+    band = np.zeros((12, size))
+    _limits_kernel.rows(2, cols, coefs, sigma, band)
+    full = dense.T @ (sigma[:, None] * dense)
+    i, j = np.triu_indices(size)
+    inside = j - i <= 11
+    assert np.allclose(band[11 + i[inside] - j[inside], j[inside]], full[i[inside], j[inside]],
+                       rtol=1e-12, atol=1e-12)
