@@ -125,13 +125,18 @@ rows_shape(Py_buffer *cols, Py_buffer *coefs, Py_ssize_t rows, Py_ssize_t size, 
         PyErr_SetString(PyExc_ValueError, "rows: inconsistent sizes");
         return -1;
     }
-    *width = (int)(entries / rows);
-    const long long *c = cols->buf;
-    for (Py_ssize_t i = 0; i < entries; i++)
-        if (c[i] < 0 || c[i] >= size || (i % *width && c[i] < c[i - 1])
-            || c[i] - c[i - i % *width] > BAND) {
+    const int w = *width = (int)(entries / rows);
+    for (const long long *c = cols->buf, *end = c + entries; c < end; c += w)
+        if (c[0] < 0 || c[w - 1] >= size || c[w - 1] - c[0] > BAND) {
             PyErr_SetString(PyExc_ValueError, "rows: columns out of range or not ascending");
             return -1;
+        } else {
+            for (int k = 1; k < w; k++)
+                if (c[k] < c[k - 1]) {
+                    PyErr_SetString(PyExc_ValueError,
+                                    "rows: columns out of range or not ascending");
+                    return -1;
+                }
         }
     return 0;
 }
