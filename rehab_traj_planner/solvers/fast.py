@@ -434,7 +434,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     return refined, x, value, ok, message
 
 
-def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadline=None,
+def solve_fast(problem, *, segments=None, max_iterations=400, tol=1e-10, deadline=None,
                initial=None):
     """
     Solve the minimum-torque reach to convergence in milliseconds.
@@ -445,8 +445,9 @@ def solve_fast(problem, *, segments=None, max_iterations=100, tol=1e-10, deadlin
     time.perf_counter() value checked between iterations; past it the result
     has converged=False and the message 'time limit reached'. ``initial``
     (a JointSolution of the same problem) replaces the initial guesses, e.g.
-    to converge a plan at a finer resolution. Raises InfeasibleError when the
-    limits admit no path.
+    to converge a plan at a finer resolution. ``max_iterations`` bounds each of
+    its Newton and interior-point solves (a path pressed on its bounds for
+    seconds can need 300). Raises InfeasibleError when the limits admit no path.
     """
     if problem.cost != 'torque':
         raise ValueError(f"the fast solver optimises 'torque', not {problem.cost!r}")

@@ -180,7 +180,15 @@ HARD_SWEEP_REQUESTS = {
         (66.92021418, 0.0), (120.0, 0.0), 2.160308938),
     # A fast reach without muscles (seed 159): shifted by 1e-3 of its largest curvature,
     # the indefinite Hessian damped every step to linear convergence; Gauss-Newton does not.
-    'normal, 0.25 s': (NORMAL, (-20.0, 14.13157428), (27.53931007, 0.0), 0.24786054)}
+    'normal, 0.25 s': (NORMAL, (-20.0, 14.13157428), (27.53931007, 0.0), 0.24786054),
+    # The elbow pressed on its range for seconds, the steps cut to 1e-3-1e-6 (seed 162):
+    # one of its solves needs 200-300 iterations, past the former limit of 100.
+    'three muscles, 19.8 s': (patient_from_parameters({
+        'muscles.enabled': [False, True, True, False, False, True],
+        'muscles.l0_scale': [0.86563079, 0.9405944, 1.03988351, 1.09250269, 1.07087912,
+                             0.96732055],
+        'muscles.f0': [69.722281, 120.521749, 194.368539, 109.719339, 133.74328, 150.438363]}),
+        (72.73331638, 62.55141693), (82.51545778, 0.0), 19.777726326)}
 
 
 @pytest.mark.parametrize('case', sorted(HARD_SWEEP_REQUESTS))
@@ -257,7 +265,11 @@ NARROW_CORRIDORS = {
     '158 mm, 5.2 s': ((54.10831732, 52.88711276), (-0.65416363, 110.41364585), 5.23549777,
                       0.158166),
     '28 mm, 3.5 s': ((52.17031058, 16.41319899), (-17.71752054, 114.3278721), 3.4727065,
-                     0.027948)}
+                     0.027948),
+    # ... and a re-solve for the stray check crept along it past the former 100 iterations
+    # (corridor sweep seed 21).
+    '240 mm, 5.0 s': ((-17.88554302, 18.25132821), (78.11115089, 43.50902815), 5.01450773,
+                      0.240419)}
 
 
 @pytest.mark.parametrize('case', sorted(NARROW_CORRIDORS))
