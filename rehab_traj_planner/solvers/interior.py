@@ -37,8 +37,9 @@ def _solve_band(band, rhs):
 
 def _to_boundary(v, dv, rows):
     """Return the fraction to the boundary: the longest step <= 1 keeping 0.5 % of v > 0."""
-    shrink = rows & (dv < 0.0)
-    return min(1.0, 0.995 * np.min(-v[shrink] / dv[shrink])) if np.any(shrink) else 1.0
+    with np.errstate(divide='ignore', invalid='ignore'):   # rows with dv >= 0 do not shrink
+        ratio = np.where(rows & (dv < 0.0), v / -dv, np.inf)
+    return min(1.0, 0.995 * float(np.min(ratio))) if ratio.size else 1.0
 
 
 def _shifted(band, rhs, shares, scale):

@@ -269,10 +269,16 @@ class Limits:
         every control point may approach its bound, none may reach it.
         """
         lower, upper = self.bounds
+        has_lower, has_upper = self._bounded
         with np.errstate(invalid='ignore'):      # inf - inf where a bound is absent
-            low = np.where(np.isfinite(lower), lower + share * (start - lower), -np.inf)
-            high = np.where(np.isfinite(upper), upper - share * (upper - start), np.inf)
+            low = np.where(has_lower, lower + share * (start - lower), -np.inf)
+            high = np.where(has_upper, upper - share * (upper - start), np.inf)
         return np.minimum(np.maximum(x, low), high)
+
+    @functools.cached_property
+    def _bounded(self):
+        lower, upper = self.bounds
+        return np.isfinite(lower), np.isfinite(upper)
 
     def push_off(self, x, width):
         """
