@@ -521,7 +521,13 @@ def solve_fast(problem, *, segments=None, max_iterations=400, tol=1e-10, deadlin
     except DeadlineReached:
         x = known if known is not None else fine.anchor
         value, ok, message = math.nan, False, TIME_LIMIT_MESSAGE
-    return JointSolution(evaluate=fine.path.motion(fine.path.full(x)), cost=value,
-                         iterations=solver.iterations,
+    path = fine.path
+    motion = path.piecewise(path.full(x))
+
+    def evaluate(t):
+        both = motion(np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, path.tf))
+        return both[:, 0:2], both[:, 2:4], both[:, 4:6]
+
+    return JointSolution(evaluate=evaluate, cost=value, iterations=solver.iterations,
                          converged=bool(ok and np.isfinite(value)), message=message,
                          history=solver.history, solve_time=time.perf_counter() - started)

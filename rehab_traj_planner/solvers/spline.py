@@ -203,6 +203,12 @@ class QuinticPath:
         h = np.repeat(self.h, len(x))[:, None]
         return [b * h ** -m for m, b in enumerate(unit_basis(self.breaks, x, orders))]
 
+    def locate(self, t):
+        """Return segment index and local coordinate x in [0, 1] of times t, s."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.tf)
+        seg = np.clip(np.searchsorted(self.starts, t, side='right') - 1, 0, self.segments - 1)
+        return seg, np.clip((t - self.starts[seg]) / self.h[seg], 0.0, 1.0)
+
     def basis(self, seg, x, orders=3):
         """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
         both = _power_rows(x, orders) @ np.swapaxes(self.coef[seg], 1, 2)   # (n, m, basis)
@@ -254,25 +260,22 @@ class QuinticPath:
             out[:, :c.shape[1], 2 * m:2 * m + 2] = c          # the higher powers zero
         return out
 
-    def motion(self, p, orders=3):
-        """
-        Return t -> (q, qd, qdd)[:orders] at times t, s (clipped to [0, tf]): (n, 2) each.
-
-        One scipy PPoly in t holds the polynomials of all orders side by side.
-        """
+    def piecewise(self, p, orders=3):
+        """Return q and its time derivatives (side by side, orders x 2) as a PPoly in t, s."""
         # sum_j c_j x^j with x = (t - t_k) / h_k: c_j / h_k^j multiplies (t - t_k)^j.
         c = self.packed(p, orders) / self.h[:, None, None] ** np.arange(WIDTH)[:, None]
-        poly = PPoly.construct_fast(np.ascontiguousarray(np.moveaxis(c[:, ::-1], 1, 0)),
+        return PPoly.construct_fast(np.ascontiguousarray(np.moveaxis(c[:, ::-1], 1, 0)),
                                     self.starts, extrapolate=False)   # breaks: increasing
 
-        def evaluate(t):
-            both = poly(np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.tf))
-            return tuple(both[:, 2 * m:2 * m + 2] for m in range(orders))
-        return evaluate
-
     def evaluate(self, p, t, orders=3):
-        """Return q, qd, qdd (orders of them) at times t, s."""
-        return self.motion(p, orders)(t)
+        """Return q, qd, qdd (orders of them) at times t, by one Horner pass per segment."""
+        seg, x = self.locate(np.atleast_1d(t))
+        c = self.packed(p, orders)[seg]
+        x = x[:, None]
+        value = c[:, -1]
+        for k in range(WIDTH - 2, -1, -1):
+            value = value * x + c[:, k]
+        return tuple(value[:, 2 * m:2 * m + 2] for m in range(orders))
 
     def velocity_rows(self):
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""

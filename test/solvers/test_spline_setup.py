@@ -151,7 +151,7 @@ def test_polygon_rows_are_the_rows_of_the_dense_polygon_matrices(breaks, fixed):
 
 @pytest.mark.parametrize('index', range(len(BREAKS)))
 def test_the_motion_as_a_ppoly_is_the_b_spline_and_its_derivatives(index):
-    # QuinticPath.motion, which plans are sampled with, against scipy's BSpline of the
+    # QuinticPath.piecewise, which plans are sampled with, against scipy's BSpline of the
     # same control points on [0, 2.5 s], at random times, the breaks and both ends.
     from rehab_traj_planner.model.patient import NORMAL
     from rehab_traj_planner.model.postures import POSTURES
@@ -163,7 +163,7 @@ def test_the_motion_as_a_ppoly_is_the_b_spline_and_its_derivatives(index):
     p = rng.normal(size=(path.count, 2))
     t = np.concatenate((rng.uniform(0.0, 2.5, 200), 2.5 * np.asarray(breaks)))
     spline = BSpline(knots(breaks, 2.5), p, DEGREE)
-    got = path.motion(p)(t)
+    got = path.piecewise(p)(t)
     for m in range(3):
         want = spline.derivative(m)(t) if m else spline(t)
-        assert np.max(np.abs(got[m] - want)) <= 1e-11 * np.abs(want).max()
+        assert np.max(np.abs(got[:, 2 * m:2 * m + 2] - want)) <= 1e-11 * np.abs(want).max()
