@@ -297,12 +297,10 @@ class _CorridorViolation:
         value = float(excess @ excess)
         if order == 0:
             return value, None, None, None
-        c = self.checks
-        grad = np.bincount(self.rows.cols[:c].ravel(),
-                           (self.rows.coefs[:c] * (2.0 * excess * np.sign(d))[:, None]).ravel(),
-                           minlength=self.size)
+        zero = np.zeros(self.checks)     # the upper rows carry d's gradient
+        grad = self.rows.transpose(np.concatenate((2.0 * excess * np.sign(d), zero)))
         hess = np.zeros((BAND + 1, self.size))
-        self.rows.add_weighted(hess, np.concatenate((2.0 * (excess > 0.0), np.zeros(c))))
+        self.rows.add_weighted(hess, np.concatenate((2.0 * (excess > 0.0), zero)))
         hess[BAND] += 1e-9 * max(float(np.max(hess[BAND])), 1.0)
         return value, grad, hess, lambda: hess
 
