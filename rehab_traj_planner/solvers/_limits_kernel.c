@@ -126,18 +126,15 @@ rows_shape(Py_buffer *cols, Py_buffer *coefs, Py_ssize_t rows, Py_ssize_t size, 
         return -1;
     }
     const int w = *width = (int)(entries / rows);
-    for (const long long *c = cols->buf, *end = c + entries; c < end; c += w)
-        if (c[0] < 0 || c[w - 1] >= size || c[w - 1] - c[0] > BAND) {
+    for (const long long *c = cols->buf, *end = c + entries; c < end; c += w) {
+        int bad = c[0] < 0 || c[w - 1] >= size || c[w - 1] - c[0] > BAND;
+        for (int k = 1; k < w && !bad; k++)
+            bad = c[k] < c[k - 1];
+        if (bad) {
             PyErr_SetString(PyExc_ValueError, "rows: columns out of range or not ascending");
             return -1;
-        } else {
-            for (int k = 1; k < w; k++)
-                if (c[k] < c[k - 1]) {
-                    PyErr_SetString(PyExc_ValueError,
-                                    "rows: columns out of range or not ascending");
-                    return -1;
-                }
         }
+    }
     return 0;
 }
 

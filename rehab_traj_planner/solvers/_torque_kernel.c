@@ -121,7 +121,7 @@ add_curvature(const Arm *arm, const Muscles *mus, const double z[6], const Elbow
 }
 
 static int
-read_model(Py_buffer *arm_buf, Py_buffer *mus_buf, Arm *arm, Muscles *mus)
+read_arm(Py_buffer *arm_buf, Arm *arm)
 {
     if (arm_buf->len != 7 * (Py_ssize_t)sizeof(double)) {
         PyErr_SetString(PyExc_ValueError, "arm: 7 doubles (alpha, beta, delta, B row-major)");
@@ -132,6 +132,12 @@ read_model(Py_buffer *arm_buf, Py_buffer *mus_buf, Arm *arm, Muscles *mus)
     arm->beta = a[1];
     arm->delta = a[2];
     memcpy(arm->b, a + 3, 4 * sizeof(double));
+    return 0;
+}
+
+static int
+read_muscles(Py_buffer *mus_buf, Muscles *mus)
+{
     Py_ssize_t k = mus_buf->len / (Py_ssize_t)(6 * sizeof(double));
     if (mus_buf->len % (Py_ssize_t)(6 * sizeof(double)) != 0 || k > MAX_MUSCLES) {
         PyErr_SetString(PyExc_ValueError, "muscles: rows of 6 doubles (c1, c2, d, l0, gain, rate)");
@@ -329,12 +335,11 @@ add_crossing(const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH]
 }
 
 typedef struct {
-    int mode, nodes;
+    int mode;
     Arm arm;
     Muscles mus;
-    Py_buffer bufs[9];
-    int held;
-    Py_ssize_t size, segments;
+    Py_buffer bufs[8];
+    int held;               /* buffers to release */
 } Call;
 
 static void
@@ -355,7 +360,7 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
     call.held = 8;
     /* arm, muscles, p (N + 5, 2), coef (N, 6, 6), h (N), gauss (x then w), grad, hess */
     PyObject *result = NULL;
-    if (read_model(&b[0], &b[1], &call.arm, &call.mus) < 0)
+    if (read_arm(&b[0], &call.arm) < 0 || read_muscles(&b[1], &call.mus) < 0)
         goto done;
     const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
     const Py_ssize_t size = b[2].len / dsz, segments = b[4].len / dsz;
@@ -413,11 +418,7 @@ crossings(PyObject *Py_UNUSED(self), PyObject *args)
     call.held = 6;
     /* muscles, p, coef, then out: segment (int64), x, muscle (int64), each N x MAX_CROSSINGS */
     PyObject *result = NULL;
-    Py_buffer none = {0};
-    double zero[7] = {0.0};
-    none.buf = zero;
-    none.len = sizeof(zero);
-    if (read_model(&none, &b[0], &call.arm, &call.mus) < 0)
+    if (read_muscles(&b[0], &call.mus) < 0)
         goto done;
     const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
     const Py_ssize_t size = b[1].len / dsz, segments = b[2].len / (WIDTH * WIDTH * dsz);
