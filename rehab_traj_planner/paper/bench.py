@@ -213,6 +213,19 @@ def run_sweep(seed, count):
     return rows, met
 
 
+def corridor_cases(seed, count):
+    """Draw the corridor sweep's requests: (patient, start, goal, duration)."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for i in range(count):
+        base = (NORMAL, FLEXOR_TIGHTNESS)[i % 2]
+        patient = dataclasses.replace(base, hand_corridor=float(rng.uniform(0.02, 0.3)))
+        start = rng.uniform(patient.rom_lower, patient.rom_upper)
+        goal = rng.uniform(patient.rom_lower, patient.rom_upper)
+        cases.append((patient, start, goal, float(rng.uniform(0.3, 6.0))))
+    return cases
+
+
 def run_corridor_sweep(seed, count):
     """
     Plan random reaches with a hand corridor; print outcomes and times; True if all converged.
@@ -221,15 +234,9 @@ def run_corridor_sweep(seed, count):
     starts and goals anywhere in the range. A refusal naming the corridor says
     no path was found inside it; 'not converged' is a defect.
     """
-    rng = np.random.default_rng(seed)
     outcomes, ms = {'planned': 0, 'refused (corridor)': 0, 'refused (other)': 0,
                     'not converged': 0}, []
-    for i in range(count):
-        base = (NORMAL, FLEXOR_TIGHTNESS)[i % 2]
-        patient = dataclasses.replace(base, hand_corridor=float(rng.uniform(0.02, 0.3)))
-        start = rng.uniform(patient.rom_lower, patient.rom_upper)
-        goal = rng.uniform(patient.rom_lower, patient.rom_upper)
-        duration = float(rng.uniform(0.3, 6.0))
+    for patient, start, goal, duration in corridor_cases(seed, count):
         began = time.perf_counter()
         try:
             plan_reach(start, goal, duration, patient)
@@ -238,7 +245,7 @@ def run_corridor_sweep(seed, count):
             outcome = ('not converged' if 'did not converge' in str(err) else
                        'refused (corridor)' if 'corridor' in str(err) else 'refused (other)')
             if outcome == 'not converged':
-                print(f'  DEFECT: {base.name} {np.degrees(start).round(2)} -> '
+                print(f'  DEFECT: {patient.name} {np.degrees(start).round(2)} -> '
                       f'{np.degrees(goal).round(2)} deg, {duration:.3f} s, corridor '
                       f'{patient.hand_corridor:.3f} m: {err}', flush=True)
         outcomes[outcome] += 1

@@ -27,9 +27,7 @@ def kernel_model(problem):
         return packed_arm, _EMPTY
     mus = problem.muscles
     gain, rate = force_scales(mus.l0, mus.f0, mus.k_sh)
-    rows = np.column_stack((mus.jacobian, mus.offset, mus.l0,
-                            np.broadcast_to(gain, mus.l0.shape), rate))
-    return packed_arm, np.ascontiguousarray(rows, dtype=float)
+    return packed_arm, np.column_stack((mus.jacobian, mus.offset, mus.l0, gain, rate))
 
 
 class _Nodes:
@@ -40,7 +38,7 @@ class _Nodes:
         self.muscles = muscles
         xg, wg = gauss(NODES)
         self.gauss = np.concatenate((xg, wg))
-        self.h = np.ascontiguousarray(path.h, dtype=float)
+        self.h = path.h
 
     def crossings(self, p):
         """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
