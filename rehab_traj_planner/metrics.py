@@ -583,9 +583,8 @@ def detour_report(t, hand, speed, q, start, goal) -> DetourReport:
     ``hand`` (m) and ``speed`` (m/s) are sampled at ``t`` (s), from the start
     to the goal; the joint samples ``q`` (rad) may be at other, denser times.
     """
-    p = _as_path(hand)
     t, v = _as_profile(t, speed)
-    return _detour_report(t, v, _nc(p, _chord_frame(p)[2]), q, start, goal)
+    return _detour_report(t, v, normal_curvature(hand), q, start, goal)
 
 
 def _detour_report(t, v, nc, q, start, goal) -> DetourReport:

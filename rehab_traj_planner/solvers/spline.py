@@ -301,12 +301,8 @@ def knots(breaks, duration=1.0):
 
 def greville(breaks, duration=1.0):
     """Return the Greville abscissae (knot averages) of the N + 5 control points."""
-    return _knot_averages(knots(breaks, duration))
-
-
-def _knot_averages(t):
-    """Return (t_{i+1} + ... + t_{i+5}) / 5 for the N + 5 control points i, summed in order."""
-    count = t.size - DEGREE - 1
+    t = knots(breaks, duration)
+    count = t.size - DEGREE - 1       # (t_{i+1} + ... + t_{i+5}) / 5, summed in order
     total = t[1:count + 1] + t[2:count + 2]
     for k in range(3, DEGREE + 1):
         total += t[k:count + k]
@@ -359,7 +355,7 @@ def interpolate(breaks, duration, values):
     collocation matrix does not depend on ``duration``, which only scales the abscissae.
     """
     b = np.fromiter(breaks, float, len(breaks))
-    x = np.minimum(np.maximum(_knot_averages(knots(breaks)), 0.0), 1.0)
+    x = np.minimum(np.maximum(greville(breaks), 0.0), 1.0)
     count = x.size
     seg = np.minimum(np.maximum(np.searchsorted(b, x, side='right') - 1, 0), b.size - 2)
     local = np.minimum(np.maximum((x - b[seg]) / (b[seg + 1] - b[seg]), 0.0), 1.0)
