@@ -11,6 +11,7 @@ from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.solvers.fast import default_segments, solve_fast
 from rehab_traj_planner.solvers.problem import minimum_jerk_profile, ReachProblem
 from scipy.integrate import simpson, solve_ivp
+from test_torque_kernel import dense
 
 
 def paper_plan(start, goal, patient=NORMAL, **kwargs):
@@ -220,14 +221,9 @@ def test_newton_derivatives_match_finite_differences_across_kinks(scale):
     cost = attempt.cost
     assert cost.quadrature.crossings(attempt.path.full(x))[0].size > 0
     _, grad, hess_band, _ = cost(x, 2)
-    n = x.size
-    hess = np.zeros((n, n))
-    for d in range(hess_band.shape[0]):   # upper band storage: row BAND - d is diagonal d
-        k = hess_band.shape[0] - 1 - d
-        idx = np.arange(n - k)
-        hess[idx, idx + k] = hess[idx + k, idx] = hess_band[d, k:]
+    hess = dense(hess_band)
     h = 1e-6
-    steps = np.eye(n) * h
+    steps = np.eye(x.size) * h
     fd_grad = np.array([(cost(x + e, 0)[0] - cost(x - e, 0)[0]) / (2 * h) for e in steps])
     assert grad == pytest.approx(fd_grad, abs=1e-6 * np.abs(fd_grad).max())
     fd_hess = np.column_stack([(cost(x + e, 2)[1] - cost(x - e, 2)[1]) / (2 * h) for e in steps])
