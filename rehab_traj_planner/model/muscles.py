@@ -68,12 +68,15 @@ def muscle_lengths(geometry, upper_arm_length, q):
     return q @ geometry.length_jacobian().T + geometry.length_offset(upper_arm_length)
 
 
+@functools.lru_cache(maxsize=32)   # every profile of an arm shares it (1 ms on a 141^2 grid)
 def workspace_mean_lengths(geometry, upper_arm_length, workspace=PAPER_WORKSPACE, n=141):
     """Return l0,normal: each muscle's mean length over a workspace grid (section 2.1.5)."""
     (lo1, hi1), (lo2, hi2) = workspace
     th1, th2 = np.meshgrid(np.linspace(lo1, hi1, n), np.linspace(lo2, hi2, n), indexing='ij')
     q = np.stack((th1.ravel(), th2.ravel()), axis=-1)
-    return muscle_lengths(geometry, upper_arm_length, q).mean(axis=0)
+    mean = muscle_lengths(geometry, upper_arm_length, q).mean(axis=0)
+    mean.flags.writeable = False       # shared by the cache
+    return mean
 
 
 def force_scales(l0, f0, k_sh):

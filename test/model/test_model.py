@@ -47,6 +47,17 @@ def test_mean_length_is_the_length_at_the_workspace_centre():
     assert coarse == pytest.approx(muscle_lengths(PAPER_GEOMETRY, 0.298, centre), abs=1e-12)
 
 
+def test_shared_mean_lengths_cannot_be_changed_by_one_patient():
+    # Profiles of one arm share the cached l0,normal: a caller writing into it would
+    # move every other profile's l0.
+    l0 = workspace_mean_lengths(PAPER_GEOMETRY, 0.298)
+    with pytest.raises(ValueError):
+        l0[0] = 0.0
+    assert workspace_mean_lengths(PAPER_GEOMETRY, 0.298) == pytest.approx(
+        muscle_lengths(PAPER_GEOMETRY, 0.298, [np.mean(PAPER_WORKSPACE[0]),
+                                               np.mean(PAPER_WORKSPACE[1])]), abs=1e-12)
+
+
 @pytest.mark.parametrize('name, hand', [('S1', (-0.50, 0.14)), ('S2', (-0.25, 0.45)),
                                         ('S3', (0.14, 0.50)), ('T1', (-0.24, 0.66)),
                                         ('T2', (0.30, 0.63)), ('T3', (0.66, 0.24))])
