@@ -73,6 +73,11 @@ def run_node(make_node, args=None):
     except ValueError as err:
         print(f'{make_node.__name__}: {err}', file=sys.stderr)
         code = 1
+    except Exception:
+        # Ctrl-C shuts the context down under a running callback, whose publish then
+        # fails (RCLError: the publisher's context is invalid): a clean stop, not an error.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
