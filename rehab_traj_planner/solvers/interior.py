@@ -5,11 +5,12 @@ Minimises a cost (J, gradient, banded Hessian, Gauss-Newton on demand) over
 rows g(x) <= b from solvers.limits; a deadline is checked between iterations.
 """
 
+import math
 import time
 
 import numpy as np
+from rehab_traj_planner.solvers import _interior_kernel
 from rehab_traj_planner.solvers.spline import BAND
-from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 
 JAMMED = 0.1        # an interior-point step this short re-centres the barrier
@@ -27,19 +28,22 @@ class DeadlineReached(Exception):
 
 
 def _solve_band(band, rhs):
-    """Return the solution of a banded SPD system (LAPACK pbtrf/pbtrs), or None if not PD."""
-    factor, info = dpbtrf(band, lower=0)
-    if info != 0:
-        return None
-    step, info = dpbtrs(factor, rhs, lower=0)
-    return step if info == 0 and np.all(np.isfinite(step)) else None
+    """Return the solution of a banded SPD system (Cholesky), or None if not PD or not finite."""
+    step = np.empty(rhs.size)
+    return step if _interior_kernel.band_solve(band, rhs, step) else None
 
 
-def _to_boundary(v, dv, rows):
+def _to_boundary(v, dv, rows=None):
     """Return the fraction to the boundary: the longest step <= 1 keeping 0.5 % of v > 0."""
-    with np.errstate(divide='ignore', invalid='ignore'):   # rows with dv >= 0 do not shrink
-        ratio = np.where(rows & (dv < 0.0), v / -dv, np.inf)
-    return min(1.0, 0.995 * float(np.min(ratio))) if ratio.size else 1.0
+    return _interior_kernel.to_boundary(v, dv, _EVERY if rows is None else rows, 0.995)
+
+
+def _log_barrier(s):
+    """Return sum log s, or nan if some s <= 0 (outside the limits)."""
+    return _interior_kernel.log_barrier(s)
+
+
+_EVERY = b''    # a mask of every row
 
 
 def _shifted(band, rhs, shares, scale):
@@ -227,7 +231,7 @@ class Solver:
             projecting = self.project is not None and alpha < JAMMED
             if projecting:
                 alpha = _to_boundary(s, ds, general & ~curved)
-            phi = value - mu * np.sum(np.log(s))
+            phi = value - mu * _log_barrier(s)
             # At the quadrature's noise floor the merit cannot fall any more: done.
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
             first, longest = True, alpha
@@ -238,10 +242,11 @@ class Solver:
                     projected = self.project(trial)
                     if projected is not None:
                         trial, s_trial = projected, lim.slack(projected)
-                if np.all(s_trial > 0.0):
+                barrier = _log_barrier(s_trial)
+                if not math.isnan(barrier):
                     candidate = self.cost(trial, 2 if first else 0)
                     first = False
-                    merit = candidate[0] - mu * np.sum(np.log(s_trial))
+                    merit = candidate[0] - mu * barrier
                     if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
                         break
                 alpha *= 0.5
@@ -251,7 +256,7 @@ class Solver:
                 if alpha < 1e-10:
                     return x, value, False, 'line search failed'
             dlam = mu / s - lam - sigma * ds
-            lam = lam + _to_boundary(lam, dlam, True) * dlam
+            lam = lam + _to_boundary(lam, dlam) * dlam
             x, s, cut = trial, s_trial, alpha < longest
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):

@@ -12,7 +12,7 @@ import types
 
 import numpy as np
 from rehab_traj_planner.model.kinematics import hand_mirror, start_goal_line
-from rehab_traj_planner.solvers import _limits_kernel
+from rehab_traj_planner.solvers import _interior_kernel, _limits_kernel
 from rehab_traj_planner.solvers.spline import LOCAL, velocity_scale, WIDTH
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
@@ -229,11 +229,16 @@ class Limits:
         return sum(self.sizes)
 
     def _split(self, y):
-        return [y[part] for part in self._slices]
+        return [y] if len(self.sets) == 1 else [y[part] for part in self._slices]
+
+    def _stacked(self, per_set):
+        """Return the sets' row values as one array (the one set's own, without a copy)."""
+        if len(per_set) == 1:
+            return per_set[0]
+        return np.concatenate(per_set) if per_set else np.zeros(0)
 
     def slack(self, x):
-        return np.concatenate([part.slack(x) for part in self.sets]) if self.sets \
-            else np.zeros(0)
+        return self._stacked([part.slack(x) for part in self.sets])
 
     @property
     def simple(self):
@@ -268,17 +273,9 @@ class Limits:
         The fraction-to-the-boundary rule, per variable: along a Newton step,
         every control point may approach its bound, none may reach it.
         """
-        lower, upper = self.bounds
-        has_lower, has_upper = self._bounded
-        with np.errstate(invalid='ignore'):      # inf - inf where a bound is absent
-            low = np.where(has_lower, lower + share * (start - lower), -np.inf)
-            high = np.where(has_upper, upper - share * (upper - start), np.inf)
-        return np.minimum(np.maximum(x, low), high)
-
-    @functools.cached_property
-    def _bounded(self):
-        lower, upper = self.bounds
-        return np.isfinite(lower), np.isfinite(upper)
+        out = np.empty(x.size)
+        _interior_kernel.keep_inside(x, start, *self.bounds, share, out)
+        return out
 
     def push_off(self, x, width):
         """
@@ -302,10 +299,14 @@ class Limits:
             part.linearize(x)
 
     def direction(self, dx):
-        return np.concatenate([part.direction(dx) for part in self.sets])
+        return self._stacked([part.direction(dx) for part in self.sets])
 
     def transpose(self, y):
-        return sum(part.transpose(v) for part, v in zip(self.sets, self._split(y)))
+        parts = [part.transpose(v) for part, v in zip(self.sets, self._split(y))]
+        total = parts[0] if parts else 0.0
+        for more in parts[1:]:
+            total = total + more
+        return total
 
     def add_weighted(self, band, sigma):
         for part, v in zip(self.sets, self._split(sigma)):

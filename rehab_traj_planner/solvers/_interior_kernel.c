@@ -1,0 +1,230 @@
+/*
+ * The vector work of one interior-point iteration (solvers.interior), compiled: the
+ * Newton system's banded Cholesky solve, the fraction to the boundary, the per-variable
+ * clip inside the bounds and the log barrier. Each replaced 2-10 NumPy or LAPACK calls
+ * whose overhead, not their arithmetic, was most of an iteration's time.
+ *
+ * Band matrices are in LAPACK upper band storage, BAND = 11 superdiagonals, C order:
+ * A[i][j] (i <= j <= i + BAND) at band[(BAND + i - j) * n + j].
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+#define BAND 11
+
+static int
+doubles(Py_buffer *b, Py_ssize_t n, const char *what)
+{
+    if (b->len != n * (Py_ssize_t)sizeof(double)) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd doubles expected", what, n);
+        return -1;
+    }
+    return 0;
+}
+
+/*
+ * A = U^T U (upper band) into u laid out by row, U[i][i + d] at u[(BAND + 1) i + d]:
+ * right-looking, as LAPACK dpbtf2 (a pivot, its row scaled by the pivot's reciprocal,
+ * then the rank-1 update of the trailing triangle, whose rows are contiguous).
+ * Returns 0 if A is not positive definite (a pivot <= 0 or not a number, as dpbtrf).
+ */
+static int
+factor(const double *band, Py_ssize_t n, double *u)
+{
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (int d = 0; d <= BAND; d++)
+            u[(BAND + 1) * i + d] = i + d < n ? band[(BAND - d) * n + i + d] : 0.0;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double *row = u + (BAND + 1) * j;
+        if (!(row[0] > 0.0))
+            return 0;
+        row[0] = sqrt(row[0]);
+        const double inv = 1.0 / row[0];
+        const int m = n - 1 - j < BAND ? (int)(n - 1 - j) : BAND;
+        for (int d = 1; d <= m; d++)
+            row[d] *= inv;
+        for (int a = 1; a <= m; a++) {
+            double *next = u + (BAND + 1) * (j + a);
+            const double ra = row[a];
+            for (int b = a; b <= m; b++)
+                next[b - a] -= ra * row[b];
+        }
+    }
+    return 1;
+}
+
+/* x = A^{-1} b from the factor: U^T y = b forward, then U x = y backward. */
+static void
+substitute(const double *u, Py_ssize_t n, const double *b, double *x)
+{
+    for (Py_ssize_t j = 0; j < n; j++)
+        x[j] = b[j];
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const double *row = u + (BAND + 1) * j;
+        const int m = n - 1 - j < BAND ? (int)(n - 1 - j) : BAND;
+        const double y = x[j] / row[0];
+        x[j] = y;
+        for (int d = 1; d <= m; d++)
+            x[j + d] -= row[d] * y;
+    }
+    for (Py_ssize_t j = n - 1; j >= 0; j--) {
+        const double *row = u + (BAND + 1) * j;
+        const int m = n - 1 - j < BAND ? (int)(n - 1 - j) : BAND;
+        double v = x[j];
+        for (int d = 1; d <= m; d++)
+            v -= row[d] * x[j + d];
+        x[j] = v / row[0];
+    }
+}
+
+static PyObject *
+band_solve(PyObject *self, PyObject *args)
+{
+    Py_buffer band, rhs, out;
+    if (!PyArg_ParseTuple(args, "y*y*w*", &band, &rhs, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = rhs.len / (Py_ssize_t)sizeof(double);
+    double *u = NULL;
+    if (doubles(&band, (BAND + 1) * n, "band") < 0 || doubles(&out, n, "out") < 0)
+        goto done;
+    u = PyMem_Malloc((size_t)((BAND + 1) * n + 1) * sizeof(double));
+    if (u == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int ok = factor(band.buf, n, u);
+    if (ok) {
+        double *x = out.buf;
+        substitute(u, n, rhs.buf, x);
+        for (Py_ssize_t i = 0; i < n && ok; i++)
+            ok = isfinite(x[i]);
+    }
+    result = PyBool_FromLong(ok);
+done:
+    PyMem_Free(u);
+    PyBuffer_Release(&band);
+    PyBuffer_Release(&rhs);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+static PyObject *
+to_boundary(PyObject *self, PyObject *args)
+{
+    Py_buffer v, dv, mask;
+    double fraction;
+    if (!PyArg_ParseTuple(args, "y*y*y*d", &v, &dv, &mask, &fraction))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = v.len / (Py_ssize_t)sizeof(double);
+    if (doubles(&dv, n, "dv") < 0)
+        goto done;
+    if (mask.len != 0 && mask.len != n) {
+        PyErr_SetString(PyExc_ValueError, "mask: one byte per entry, or empty for all");
+        goto done;
+    }
+    const double *a = v.buf, *d = dv.buf;
+    const char *m = mask.buf;
+    double least = INFINITY;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (d[i] < 0.0 && (mask.len == 0 || m[i])) {
+            const double ratio = a[i] / -d[i];
+            least = ratio < least ? ratio : least;
+        }
+    const double alpha = fraction * least;
+    result = PyFloat_FromDouble(alpha < 1.0 ? alpha : 1.0);
+done:
+    PyBuffer_Release(&v);
+    PyBuffer_Release(&dv);
+    PyBuffer_Release(&mask);
+    return result;
+}
+
+static PyObject *
+keep_inside(PyObject *self, PyObject *args)
+{
+    Py_buffer x, start, lower, upper, out;
+    double share;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*dw*", &x, &start, &lower, &upper, &share, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = x.len / (Py_ssize_t)sizeof(double);
+    if (doubles(&start, n, "start") < 0 || doubles(&lower, n, "lower") < 0
+        || doubles(&upper, n, "upper") < 0 || doubles(&out, n, "out") < 0)
+        goto done;
+    const double *a = x.buf, *s = start.buf, *lo = lower.buf, *hi = upper.buf;
+    double *o = out.buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double v = a[i];
+        if (isfinite(lo[i])) {
+            const double low = lo[i] + share * (s[i] - lo[i]);
+            v = v > low ? v : low;
+        }
+        if (isfinite(hi[i])) {
+            const double high = hi[i] - share * (hi[i] - s[i]);
+            v = v < high ? v : high;
+        }
+        o[i] = v;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    PyBuffer_Release(&x);
+    PyBuffer_Release(&start);
+    PyBuffer_Release(&lower);
+    PyBuffer_Release(&upper);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+static PyObject *
+log_barrier(PyObject *self, PyObject *args)
+{
+    Py_buffer s;
+    if (!PyArg_ParseTuple(args, "y*", &s))
+        return NULL;
+    const Py_ssize_t n = s.len / (Py_ssize_t)sizeof(double);
+    const double *a = s.buf;
+    double total = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (!(a[i] > 0.0)) {
+            total = NAN;
+            break;
+        }
+        total += log(a[i]);
+    }
+    PyBuffer_Release(&s);
+    return PyFloat_FromDouble(total);
+}
+
+static PyMethodDef methods[] = {
+    {"band_solve", band_solve, METH_VARARGS,
+     "band_solve(band, rhs, out): out = A^{-1} rhs for A symmetric positive definite in\n"
+     "upper band storage (left unchanged); False if A is not positive definite or the\n"
+     "solution is not finite."},
+    {"to_boundary", to_boundary, METH_VARARGS,
+     "to_boundary(v, dv, mask, fraction): min(1, fraction * min v_i / -dv_i) over the\n"
+     "entries with dv_i < 0 that mask flags (bytes; empty: all)."},
+    {"keep_inside", keep_inside, METH_VARARGS,
+     "keep_inside(x, start, lower, upper, share, out): x clipped to within each finite\n"
+     "bound by share of the slack start had to it."},
+    {"log_barrier", log_barrier, METH_VARARGS,
+     "log_barrier(s): sum log s_i, or nan when some s_i <= 0 (outside)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    .m_base = PyModuleDef_HEAD_INIT,
+    .m_name = "_interior_kernel",
+    .m_doc = "Compiled vector work of solvers.interior: banded Cholesky, fraction to the "
+             "boundary, clip, log barrier.",
+    .m_size = -1,
+    .m_methods = methods,
+};
+
+PyMODINIT_FUNC
+PyInit__interior_kernel(void)
+{
+    return PyModule_Create(&module);
+}
