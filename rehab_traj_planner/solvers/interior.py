@@ -17,6 +17,10 @@ JAMMED = 0.1        # an interior-point step this short re-centres the barrier
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
 #                     is at the quadrature's noise floor: a new l = l0 crossing changes
 #                     the quadrature rule of its segment, and J jumps by its error
+STALLED = 5e-6      # a line search exhausted (J no longer falls by more than its rounding)
+#                     still ends a solve as converged when the decrease predicted and the
+#                     barrier's share m mu are below this share of J: J is then within
+#                     about 1e-5 of the optimum (half the one plus the other)
 SHIFTS = (1e-8, 1e-6)      # an indefinite Hessian is shifted by these shares
 #                     of the cost's largest curvature before falling back on Gauss-Newton
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
@@ -164,7 +168,7 @@ class Solver:
                     break
                 alpha *= 0.5
                 if alpha < 1e-8:
-                    if self._at_floor(slope, value):
+                    if self._at_floor(slope, value) or -slope <= STALLED * value:
                         return x, value, True, 'converged', None
                     return x, value, False, 'line search failed', None
             x, cut = trial, alpha < 1.0
@@ -254,6 +258,9 @@ class Solver:
                     self._known = (self.cost, x, terms)
                     return x, value, True, 'converged'
                 if alpha < 1e-10:
+                    if -slope <= STALLED * value and mu <= STALLED * scale:
+                        self._known = (self.cost, x, terms)
+                        return x, value, True, 'converged'
                     return x, value, False, 'line search failed'
             dlam = mu / s - lam - sigma * ds
             lam = lam + _to_boundary(lam, dlam) * dlam
