@@ -53,19 +53,21 @@ class _Rows:
 
 
 @functools.lru_cache(maxsize=64)
-def _polygon_rows(breaks, fixed):
+def _polygon_rows(count, fixed):
     """
-    Return the position and (unit-duration) velocity control polygons as local rows.
+    Return the position and velocity control polygons as local rows, up to the knots.
 
     For each: cols (R, 6) and coefs (R, 6) on one joint's free control points,
-    and ends (R, 2), the weights of the fixed start and goal points. Rows of
-    fixed points only are constant (rest, or the end postures) and dropped.
+    ends (R, 2), the weights of the fixed start and goal points, and point (R,),
+    the j of each row. Position rows are P_j itself; velocity rows are
+    V_j / s_j = P_{j+1} - P_j, to be scaled by s_j (velocity_scale) of the knots.
+    Rows of fixed points only are constant (rest, or the end postures) and dropped.
     """
-    count = len(breaks) - 1 + 5
-    scale = velocity_scale(breaks, 1.0)
-    # Row j's entries on columns j, j + 1: P_j itself and V_j = s_j (P_{j+1} - P_j).
-    return [_local_rows(count, fixed, np.ones((count, 1))),
-            _local_rows(count, fixed, np.stack((-scale, scale), axis=1))]
+    rows = []
+    for values in (np.ones((count, 1)), np.tile([-1.0, 1.0], (count, 1))):
+        cols, coefs, ends = _local_rows(count, fixed, values)
+        rows.append((cols, coefs, ends, fixed - values.shape[1] + 1 + np.arange(len(cols))))
+    return rows
 
 
 def _local_rows(count, fixed, values):
@@ -96,30 +98,39 @@ def _local_rows(count, fixed, values):
     return cols, coefs, ends
 
 
-@functools.lru_cache(maxsize=16)    # about 110 bytes per row
-def _linear_rows(breaks, fixed, finite):
+@functools.lru_cache(maxsize=64)    # about 140 bytes per row
+def _linear_rows(count, fixed, finite):
     """
-    Return the structure of the linear rows on a knot vector, for the bounds that are finite.
+    Return the structure of the linear rows of a path of ``count`` control points.
 
     ``finite`` flags (joint, position or velocity, upper or lower) in that order.
-    The coefficients are for a unit duration and with the row's sign; the columns
-    do not depend on the problem's values.
+    The coefficients and end weights are those of _polygon_rows, with the row's
+    sign on the coefficients; ``point`` is the j of each row's s_j (velocity
+    rows). The box rows are the simple bounds +-x_i <= b: ``simple``, with
+    their variable and sign.
     """
-    polygons = _polygon_rows(breaks, fixed)
+    polygons = _polygon_rows(count, fixed)
     meta = [(j, kind, side) for j in range(2) for kind in range(2) for side in range(2)
             if finite[4 * j + 2 * kind + side]]
     sizes = [len(polygons[kind][0]) for _, kind, _ in meta]
     joint, kind, side = np.repeat(np.array(meta, dtype=int).reshape(-1, 3), sizes, axis=0).T
     sign = 1.0 - 2.0 * side
 
-    def stacked(pick, width):
-        return np.concatenate([pick(*m) for m in meta] + [np.zeros((0, width))])
-    cols = stacked(lambda j, k, _: 2 * polygons[k][0] + j, WIDTH).astype(np.int64)
-    coefs = stacked(lambda _, k, __: polygons[k][1], WIDTH) * sign[:, None]
-    ends = stacked(lambda _, k, __: polygons[k][2], 2)
+    def stacked(item, of_joint=lambda values, j: values):
+        first = polygons[0][item]
+        return np.concatenate([of_joint(polygons[k][item], j) for j, k, _ in meta]
+                              + [np.zeros((0,) + first.shape[1:], first.dtype)])
+    cols = stacked(0, lambda cols, j: 2 * cols + j)      # interleaved: column 2 i + j
+    coefs = stacked(1) * sign[:, None]
+    nonzero = coefs != 0.0
+    pick = np.argmax(nonzero, axis=1)
+    index = np.arange(cols.shape[0])
     return types.SimpleNamespace(
-        cols=cols, coefs=coefs, ends=ends, joint=joint, velocity=kind == 1, side=side,
-        sign=sign, segment=np.clip(cols[:, 0] // 2 + fixed, 0, len(breaks) - 2))
+        cols=cols, coefs=coefs, ends=stacked(2), point=stacked(3),
+        joint=joint, velocity=kind == 1, side=side, sign=sign,
+        segment=np.clip(cols[:, 0] // 2 + fixed, 0, count - 6),
+        simple=(kind == 0) & (nonzero.sum(axis=1) == 1),
+        simple_var=cols[index, pick], simple_sign=coefs[index, pick])
 
 
 class LinearLimits(_Rows):
@@ -141,21 +152,18 @@ class LinearLimits(_Rows):
         speed = np.full(2, np.inf) if vmax is None else vmax * (1.0 - SPEED_MARGIN)
         # Bound per (joint, position or velocity, upper or lower side).
         bound = np.array([[[upper[j], lower[j]], [speed[j], -speed[j]]] for j in range(2)])
-        rows = _linear_rows(path.breaks, path.fixed, tuple(np.isfinite(bound).ravel()))
+        rows = _linear_rows(path.count, path.fixed, tuple(np.isfinite(bound).ravel()))
         self.cols, self.segment = rows.cols, rows.segment
-        # Velocity rows scale by 1 / duration (velocity_scale is for a unit duration).
+        self.simple, self.simple_var, self.simple_sign = rows.simple, rows.simple_var, \
+            rows.simple_sign
+        # Velocity rows: s_j of these knots, for a unit duration, then by 1 / duration.
+        knot_scale = np.where(rows.velocity, velocity_scale(path.breaks, 1.0)[rows.point], 1.0)
         scale = np.where(rows.velocity, 1.0 / problem.duration, 1.0)
-        self.coefs = rows.coefs * scale[:, None]
+        self.coefs = rows.coefs * (knot_scale * scale)[:, None]
         ends = np.stack((problem.start, problem.goal), axis=1)[rows.joint]      # (R, 2)
         self.bounds = rows.sign * (bound[rows.joint, rows.velocity.astype(int), rows.side]
-                                   - scale * np.sum(rows.ends * ends, axis=1))
-        # Box rows are simple bounds +-x_i <= b: one coefficient, +-1.
-        nonzero = self.coefs != 0.0
-        self.simple = (nonzero.sum(axis=1) == 1) & (np.abs(self.coefs).sum(axis=1) == 1.0)
-        pick = np.argmax(nonzero, axis=1)
-        index = np.arange(len(self))
-        self.simple_var = self.cols[index, pick]
-        self.simple_sign = self.coefs[index, pick]
+                                   - scale * np.sum(rows.ends * knot_scale[:, None] * ends,
+                                                    axis=1))
 
     def slack(self, x):
         """Return b - G x."""

@@ -304,24 +304,35 @@ def test_plan_reach_refuses_for_speed_only_when_no_path_can_do_it():
         plan_reach(POSTURES['S1'], POSTURES['T3'], 1.8, patient=slow)
 
 
-@pytest.mark.parametrize('fixed', [2, 3])
-def test_limit_rows_are_the_control_polygons_of_the_path_and_its_velocity(fixed):
-    """The sparse rows give scipy's B-spline coefficients of q and of dq/dt (unit duration)."""
-    from rehab_traj_planner.solvers.limits import _polygon_rows
-    from rehab_traj_planner.solvers.spline import knots, split, uniform
+@pytest.mark.parametrize('zero_acceleration', [False, True])
+def test_limit_rows_are_the_control_polygons_of_the_path_and_its_velocity(zero_acceleration):
+    """The slack of every linear row from scipy's B-spline coefficients of q and dq/dt."""
+    from rehab_traj_planner.solvers.limits import box, SPEED_MARGIN
+    from rehab_traj_planner.solvers.spline import knots
     from scipy.interpolate import BSpline
+    problem = problem_for(NORMAL, POSTURES['S1'], POSTURES['T2'], 1.7, max_excursion=0.3)
     breaks = split(uniform(7), {0, 3, 6}, 4)          # locally refined, non-uniform knots
-    count = len(breaks) - 1 + 5
-    p = np.random.default_rng(3).normal(size=count)
-    p[:fixed], p[count - fixed:] = 0.3, -1.2           # the start and goal postures, fixed
-    velocity_points = BSpline(knots(breaks), p, 5).derivative().c[:count - 1]
-    position, velocity = _polygon_rows(breaks, fixed)
-    free = p[fixed:count - fixed]
-    # Rows touching a free control point: P_i itself, V_i = s_i (P_{i+1} - P_i).
-    for (cols, coefs, ends), expected in ((position, p[fixed:count - fixed]),
-                                          (velocity, velocity_points[fixed - 1:count - fixed])):
-        rows = np.sum(coefs * free[cols], axis=1) + ends @ np.array([0.3, -1.2])
-        np.testing.assert_allclose(rows, expected, rtol=1e-12, atol=1e-12)
+    path = QuinticPath(problem, breaks, zero_acceleration)
+    rng = np.random.default_rng(3)
+    x = path.free_of(np.linspace(problem.start, problem.goal, path.count)) \
+        + rng.normal(0.0, 0.2, 2 * path.free)
+    p = path.full(x)                                   # the fixed end points included
+    velocity = BSpline(knots(breaks, problem.duration), p, 5).derivative().c[:path.count - 1]
+    lower, upper = box(problem)
+    vmax = problem.max_joint_velocity * (1.0 - SPEED_MARGIN)
+    fixed, count = path.fixed, path.count
+    expected = []
+    # Rows by joint, position or velocity, upper or lower: those touching a free point.
+    for j in range(2):
+        position, speed = p[fixed:count - fixed, j], velocity[fixed - 1:count - fixed, j]
+        expected += [upper[j] - position, position - lower[j], vmax[j] - speed, speed + vmax[j]]
+    limits = LinearLimits(path)
+    np.testing.assert_allclose(limits.slack(x), np.concatenate(expected), rtol=0.0, atol=1e-12)
+    # The box rows are the simple bounds, each on its own variable.
+    simple = np.flatnonzero(limits.simple)
+    assert simple.size == 4 * path.free
+    assert np.array_equal(np.sort(limits.simple_var[simple]),
+                          np.repeat(np.arange(2 * path.free), 2))
 
 
 def test_the_segments_where_the_hand_strays_from_its_corridor_are_found():

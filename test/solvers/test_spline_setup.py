@@ -141,9 +141,12 @@ def test_polygon_rows_are_the_rows_of_the_dense_polygon_matrices(breaks, fixed):
     speed = np.zeros((count - 1, count))
     speed[j, j] = -DEGREE / (t[j + DEGREE + 1] - t[j + 1])
     speed[j, j + 1] = DEGREE / (t[j + DEGREE + 1] - t[j + 1])
-    for got, expected in zip(_polygon_rows.__wrapped__(breaks, fixed),
-                             (reference_rows(np.eye(count), fixed),
-                              reference_rows(speed, fixed))):
+    scale = velocity_scale(breaks, 1.0)
+    for (cols, coefs, ends, point), s_j, expected in zip(
+            _polygon_rows.__wrapped__(count, fixed), (np.ones(count), scale),
+            (reference_rows(np.eye(count), fixed), reference_rows(speed, fixed))):
+        # Up to the knots: the velocity rows times s_j of their point j.
+        got = (cols, coefs * s_j[point][:, None], ends * s_j[point][:, None])
         for a, b in zip(got, expected):
             assert a.dtype == b.dtype and a.shape == b.shape
             assert np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
