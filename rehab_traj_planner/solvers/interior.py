@@ -13,7 +13,8 @@ from rehab_traj_planner.solvers import _interior_kernel
 from rehab_traj_planner.solvers.spline import BAND
 
 
-JAMMED = 0.1        # an interior-point step this short re-centres the barrier
+JAMMED = 0.1        # an interior-point step this short re-centres the barrier,
+JAM_LIMIT = 10      # ... unless so many in a row were: then the barrier falls as usual
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
 #                     is at the quadrature's noise floor: a new l = l0 crossing changes
 #                     the quadrature rule of its segment, and J jumps by its error
@@ -200,7 +201,7 @@ class Solver:
         mu = max(self.mu_start * scale, mu_final)
         s = lim.slack(x)
         lam = mu / s
-        cut = False
+        cut, jammed = False, 0
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             if k:   # the first iterate was counted by Newton
@@ -268,7 +269,8 @@ class Solver:
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined'
-            if alpha < JAMMED:
+            jammed = jammed + 1 if alpha < JAMMED else 0
+            if 0 < jammed < JAM_LIMIT:
                 # Short steps: the iterate left the central path; aim the barrier at a
                 # tenth of the mean complementarity again, which spreads the slacks.
                 mu = max(mu, 0.1 * float(np.mean(s * lam)))
