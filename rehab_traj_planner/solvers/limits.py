@@ -16,6 +16,7 @@ from rehab_traj_planner.solvers import _interior_kernel, _limits_kernel
 from rehab_traj_planner.solvers.spline import LOCAL, velocity_scale, WIDTH
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
+ROW_WIDTH = 2             # a linear row touches two neighbouring control points at most (V_j)
 SPEED_MARGIN = 1e-9       # relative: the speed rows stay this far below the limit (round-off)
 _NO_GRADIENT = np.empty(0)
 _APPLY, _TRANSPOSE, _GRAM = 0, 1, 2   # the modes of _limits_kernel.rows
@@ -57,7 +58,7 @@ def _polygon_rows(count, fixed):
     """
     Return the position and velocity control polygons as local rows, up to the knots.
 
-    For each: cols (R, 6) and coefs (R, 6) on one joint's free control points,
+    For each: cols (R, 2) and coefs (R, 2) on one joint's free control points,
     ends (R, 2), the weights of the fixed start and goal points, and point (R,),
     the j of each row. Position rows are P_j itself; velocity rows are
     V_j / s_j = P_{j+1} - P_j, to be scaled by s_j (velocity_scale) of the knots.
@@ -72,7 +73,7 @@ def _polygon_rows(count, fixed):
 
 def _local_rows(count, fixed, values):
     """
-    Return cols, coefs (R, 6) and ends (R, 2) of the rows j with values[j, o] on column j + o.
+    Return cols, coefs (R, 2) and ends (R, 2) of the rows j with values[j, o] on column j + o.
 
     The values are nonzero; the rows kept are those with an entry on a free column.
     """
@@ -82,10 +83,10 @@ def _local_rows(count, fixed, values):
     size = free + width - 1 if free > 0 else 0
     values = values[fixed - width + 1:fixed - width + 1 + size]
     r = np.arange(size)
-    # Six consecutive free columns from the row's first, shifted left at the end.
-    first = np.minimum(np.maximum(r - (width - 1), 0), max(free - WIDTH, 0))
-    cols = np.minimum(first[:, None] + np.arange(WIDTH), free - 1)
-    coefs = np.zeros((size, WIDTH))
+    # ROW_WIDTH consecutive free columns from the row's first, shifted left at the end.
+    first = np.minimum(np.maximum(r - (width - 1), 0), max(free - ROW_WIDTH, 0))
+    cols = np.minimum(first[:, None] + np.arange(ROW_WIDTH), free - 1)
+    coefs = np.zeros((size, ROW_WIDTH))
     ends = np.zeros((size, 2))
     for o in range(width):
         # Entry o is on free column r - shift for rows shift .. shift + free - 1, on the
@@ -122,13 +123,15 @@ def _linear_rows(count, fixed, finite):
                               + [np.zeros((0,) + first.shape[1:], first.dtype)])
     cols = stacked(0, lambda cols, j: 2 * cols + j)      # interleaved: column 2 i + j
     coefs = stacked(1) * sign[:, None]
+    point = stacked(3)
     nonzero = coefs != 0.0
     pick = np.argmax(nonzero, axis=1)
     index = np.arange(cols.shape[0])
     return types.SimpleNamespace(
-        cols=cols, coefs=coefs, ends=stacked(2), point=stacked(3),
+        cols=cols, coefs=coefs, ends=stacked(2), point=point,
         joint=joint, velocity=kind == 1, side=side, sign=sign,
-        segment=np.clip(cols[:, 0] // 2 + fixed, 0, count - 6),
+        # The segment starting at the row's point j, within the free points' windows.
+        segment=np.clip(np.clip(point, fixed, count - fixed - WIDTH), 0, count - WIDTH),
         simple=(kind == 0) & (nonzero.sum(axis=1) == 1),
         simple_var=cols[index, pick], simple_sign=coefs[index, pick])
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from rehab_traj_planner.solvers.limits import _polygon_rows
+from rehab_traj_planner.solvers.limits import _polygon_rows, ROW_WIDTH
 from rehab_traj_planner.solvers.spline import (DEGREE, greville, interpolate, knots,
                                                segment_polynomials, split, uniform,
                                                velocity_scale, WIDTH)
@@ -116,14 +116,14 @@ def reference_rows(matrix, fixed):
         touched = np.flatnonzero(row[fixed:count - fixed])
         if touched.size == 0:
             continue
-        # Six consecutive free columns from the first one touched, shifted left at the end.
-        first = min(touched[0], max(free - WIDTH, 0))
-        cols.append([min(first + o, free - 1) for o in range(WIDTH)])
+        # ROW_WIDTH consecutive free columns from the first one touched, shifted left at the end.
+        first = min(touched[0], max(free - ROW_WIDTH, 0))
+        cols.append([min(first + o, free - 1) for o in range(ROW_WIDTH)])
         coefs.append([row[fixed + first + o] if first + o < free else 0.0
-                      for o in range(WIDTH)])
+                      for o in range(ROW_WIDTH)])
         ends.append([row[:fixed].sum(), row[count - fixed:].sum()])
-    return (np.array(cols, dtype=int).reshape(-1, WIDTH),
-            np.array(coefs, dtype=float).reshape(-1, WIDTH),
+    return (np.array(cols, dtype=int).reshape(-1, ROW_WIDTH),
+            np.array(coefs, dtype=float).reshape(-1, ROW_WIDTH),
             np.array(ends, dtype=float).reshape(-1, 2))
 
 
