@@ -14,7 +14,7 @@ from rehab_traj_planner.solvers.spline import BAND
 
 
 JAMMED = 0.1        # an interior-point step this short re-centres the barrier,
-JAM_LIMIT = 10      # ... unless so many in a row were: then the barrier falls as usual
+JAM_LIMIT = 100     # ... unless so many in a row were: then the barrier falls as usual
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
 #                     is at the quadrature's noise floor: a new l = l0 crossing changes
 #                     the quadrature rule of its segment, and J jumps by its error
