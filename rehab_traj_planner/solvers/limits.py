@@ -273,8 +273,10 @@ class Limits:
             if rows is None or not np.any(rows):
                 continue
             var, sign, bound = part.simple_var[rows], part.simple_sign[rows], part.bounds[rows]
-            np.maximum.at(lower, var[sign < 0.0], -bound[sign < 0.0])
-            np.minimum.at(upper, var[sign > 0.0], bound[sign > 0.0])
+            # A set bounds a variable once on each side at most.
+            low, high = var[sign < 0.0], var[sign > 0.0]
+            lower[low] = np.maximum(lower[low], -bound[sign < 0.0])
+            upper[high] = np.minimum(upper[high], bound[sign > 0.0])
         return lower, upper
 
     def keep_inside(self, x, start, share):
