@@ -558,7 +558,8 @@ def joint_overshoot(q, start, goal) -> np.ndarray:
 def joint_extremes(q) -> Tuple[np.ndarray, np.ndarray]:
     """Return the smallest and the largest value of each column of (n, k) samples."""
     q = np.asarray(q, dtype=float)   # by column: an axis-0 reduction over k = 2 is 5x slower
-    return tuple(np.array([f(q[:, j]) for j in range(q.shape[1])]) for f in (np.min, np.max))
+    columns = [q[:, j] for j in range(q.shape[1])]
+    return np.array([c.min() for c in columns]), np.array([c.max() for c in columns])
 
 
 @dataclasses.dataclass(frozen=True)
