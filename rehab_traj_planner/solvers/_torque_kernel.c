@@ -251,11 +251,13 @@ segment_crossings(const Muscles *mus, const double *loc, const double *c, double
     return count;
 }
 
-/* Add one node's w tau^T tau to J and, by mode, its derivatives on segment s. */
+/*
+ * Add one node's w tau^T tau to J and, by mode, its derivatives to the segment's local
+ * gradient and (upper) Hessian on its 12 local variables.
+ */
 static double
 add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH],
-         const double *loc, double w, Py_ssize_t s, Py_ssize_t size, double *grad,
-         double *hess)
+         const double *loc, double w, double grad[LOCAL], double hess[LOCAL][LOCAL])
 {
     double z[6], tau[2], d[2][6], second[MAX_MUSCLES];
     node_state(bas, loc, z);
@@ -280,7 +282,7 @@ add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][
                 double g = 0.0;
                 for (int o = 0; o < ORDERS; o++)
                     g += bas[o][a] * gz[2 * o + j];
-                grad[2 * (s + a) + j] += g;
+                grad[2 * a + j] += g;
             }
     }
     /* L^T h L: t = h L (6 x 12), then the upper triangle of L^T t into the band */
@@ -300,7 +302,7 @@ add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][
                 double v = 0.0;
                 for (int o = 0; o < ORDERS; o++)
                     v += bas[o][a] * t[2 * o + j][col];
-                hess[(BAND + row - col) * size + 2 * s + col] += v;
+                hess[row][col] += v;
             }
         }
     return cost;
@@ -313,7 +315,7 @@ add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][
  */
 static void
 add_crossing(const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH],
-             const double *loc, int m, Py_ssize_t s, Py_ssize_t size, double *hess)
+             const double *loc, int m, double hess[LOCAL][LOCAL])
 {
     double z[6], tau[2], dl[LOCAL];
     node_state(bas, loc, z);
@@ -331,7 +333,7 @@ add_crossing(const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH]
     }
     for (int row = 0; row < LOCAL; row++)
         for (int col = row; col < LOCAL; col++)
-            hess[(BAND + row - col) * size + 2 * s + col] += scale * dl[row] * dl[col];
+            hess[row][col] += scale * dl[row] * dl[col];
 }
 
 typedef struct {
@@ -385,6 +387,7 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
         const int crossings = segment_crossings(&call.mus, loc, c, xs + 1, ms);
         xs[0] = 0.0;
         xs[crossings + 1] = 1.0;
+        double g_seg[LOCAL] = {0.0}, h_seg[LOCAL][LOCAL] = {{0.0}};
         for (int k = 0; k <= crossings; k++) {
             const double lo = xs[k], width = xs[k + 1] - xs[k];
             if (width < 1e-12)
@@ -392,15 +395,23 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
             for (int i = 0; i < nodes; i++) {
                 basis_at(c, h, lo + width * xg[i], bas);
                 cost += add_node(mode, &call.arm, &call.mus, (const double (*)[WIDTH])bas,
-                                 loc, width * h * wg[i], s, size, grad, hess);
+                                 loc, width * h * wg[i], g_seg, h_seg);
             }
         }
+        if (mode == VALUE)
+            continue;
         if (mode == EXACT)
             for (int k = 0; k < crossings; k++) {
                 basis_at(c, h, xs[k + 1], bas);
-                add_crossing(&call.arm, &call.mus, (const double (*)[WIDTH])bas, loc, ms[k], s,
-                             size, hess);
+                add_crossing(&call.arm, &call.mus, (const double (*)[WIDTH])bas, loc, ms[k],
+                             h_seg);
             }
+        /* the segment's sums onto its variables 2 s .. 2 s + 11 */
+        for (int row = 0; row < LOCAL; row++) {
+            grad[2 * s + row] += g_seg[row];
+            for (int col = row; col < LOCAL; col++)
+                hess[(BAND + row - col) * size + 2 * s + col] += h_seg[row][col];
+        }
     }
     result = PyFloat_FromDouble(cost);
 done:
