@@ -1,7 +1,7 @@
 /*
  * The vector work of one interior-point iteration (solvers.interior), compiled: the
  * Newton system's banded Cholesky solve, the fraction to the boundary, the per-variable
- * clip inside the bounds and the log barrier. Each replaced 2-10 NumPy or LAPACK calls
+ * clip inside the bounds, the log barrier and the multipliers' step. Each replaced 2-10 NumPy or LAPACK calls
  * whose overhead, not their arithmetic, was most of an iteration's time.
  *
  * Band matrices are in LAPACK upper band storage, BAND = 11 superdiagonals, C order:
@@ -110,6 +110,20 @@ done:
     return result;
 }
 
+/* min(1, fraction * min v_i / -dv_i) over the entries with dv_i < 0 (and mask_i, if any). */
+static double
+fraction_of(const double *v, const double *dv, const char *mask, Py_ssize_t n, double fraction)
+{
+    double least = INFINITY;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (dv[i] < 0.0 && (mask == NULL || mask[i])) {
+            const double ratio = v[i] / -dv[i];
+            least = ratio < least ? ratio : least;
+        }
+    const double alpha = fraction * least;
+    return alpha < 1.0 ? alpha : 1.0;
+}
+
 static PyObject *
 to_boundary(PyObject *self, PyObject *args)
 {
@@ -125,16 +139,8 @@ to_boundary(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "mask: one byte per entry, or empty for all");
         goto done;
     }
-    const double *a = v.buf, *d = dv.buf;
-    const char *m = mask.buf;
-    double least = INFINITY;
-    for (Py_ssize_t i = 0; i < n; i++)
-        if (d[i] < 0.0 && (mask.len == 0 || m[i])) {
-            const double ratio = a[i] / -d[i];
-            least = ratio < least ? ratio : least;
-        }
-    const double alpha = fraction * least;
-    result = PyFloat_FromDouble(alpha < 1.0 ? alpha : 1.0);
+    result = PyFloat_FromDouble(fraction_of(v.buf, dv.buf, mask.len ? mask.buf : NULL, n,
+                                            fraction));
 done:
     PyBuffer_Release(&v);
     PyBuffer_Release(&dv);
@@ -145,19 +151,20 @@ done:
 static PyObject *
 keep_inside(PyObject *self, PyObject *args)
 {
-    Py_buffer x, start, lower, upper, out;
-    double share;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*dw*", &x, &start, &lower, &upper, &share, &out))
+    Py_buffer start, step, lower, upper, out;
+    double alpha, share;
+    if (!PyArg_ParseTuple(args, "y*y*dy*y*dw*", &start, &step, &alpha, &lower, &upper, &share,
+                          &out))
         return NULL;
     PyObject *result = NULL;
-    const Py_ssize_t n = x.len / (Py_ssize_t)sizeof(double);
-    if (doubles(&start, n, "start") < 0 || doubles(&lower, n, "lower") < 0
+    const Py_ssize_t n = start.len / (Py_ssize_t)sizeof(double);
+    if (doubles(&step, n, "step") < 0 || doubles(&lower, n, "lower") < 0
         || doubles(&upper, n, "upper") < 0 || doubles(&out, n, "out") < 0)
         goto done;
-    const double *a = x.buf, *s = start.buf, *lo = lower.buf, *hi = upper.buf;
+    const double *s = start.buf, *d = step.buf, *lo = lower.buf, *hi = upper.buf;
     double *o = out.buf;
     for (Py_ssize_t i = 0; i < n; i++) {
-        double v = a[i];
+        double v = s[i] + alpha * d[i];
         if (isfinite(lo[i])) {
             const double low = lo[i] + share * (s[i] - lo[i]);
             v = v > low ? v : low;
@@ -170,10 +177,46 @@ keep_inside(PyObject *self, PyObject *args)
     }
     result = Py_NewRef(Py_None);
 done:
-    PyBuffer_Release(&x);
     PyBuffer_Release(&start);
+    PyBuffer_Release(&step);
     PyBuffer_Release(&lower);
     PyBuffer_Release(&upper);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+static PyObject *
+dual_step(PyObject *self, PyObject *args)
+{
+    Py_buffer s, lam, sigma, ds, out;
+    double mu, fraction;
+    if (!PyArg_ParseTuple(args, "dy*y*y*y*dw*", &mu, &s, &lam, &sigma, &ds, &fraction, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t n = s.len / (Py_ssize_t)sizeof(double);
+    double *dlam = NULL;
+    if (doubles(&lam, n, "lam") < 0 || doubles(&sigma, n, "sigma") < 0
+        || doubles(&ds, n, "ds") < 0 || doubles(&out, n, "out") < 0)
+        goto done;
+    dlam = PyMem_Malloc((size_t)(n + 1) * sizeof(double));
+    if (dlam == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *a = s.buf, *l = lam.buf, *g = sigma.buf, *d = ds.buf;
+    for (Py_ssize_t i = 0; i < n; i++)
+        dlam[i] = mu / a[i] - l[i] - g[i] * d[i];
+    const double step = fraction_of(l, dlam, NULL, n, fraction);
+    double *o = out.buf;
+    for (Py_ssize_t i = 0; i < n; i++)
+        o[i] = l[i] + step * dlam[i];
+    result = Py_NewRef(Py_None);
+done:
+    PyMem_Free(dlam);
+    PyBuffer_Release(&s);
+    PyBuffer_Release(&lam);
+    PyBuffer_Release(&sigma);
+    PyBuffer_Release(&ds);
     PyBuffer_Release(&out);
     return result;
 }
@@ -207,8 +250,11 @@ static PyMethodDef methods[] = {
      "to_boundary(v, dv, mask, fraction): min(1, fraction * min v_i / -dv_i) over the\n"
      "entries with dv_i < 0 that mask flags (bytes; empty: all)."},
     {"keep_inside", keep_inside, METH_VARARGS,
-     "keep_inside(x, start, lower, upper, share, out): x clipped to within each finite\n"
-     "bound by share of the slack start had to it."},
+     "keep_inside(start, step, alpha, lower, upper, share, out): start + alpha step\n"
+     "clipped to within each finite bound by share of the slack start had to it."},
+    {"dual_step", dual_step, METH_VARARGS,
+     "dual_step(mu, s, lam, sigma, ds, fraction, out): lam moved along\n"
+     "dlam = mu / s - lam - sigma ds as far as the fraction to the boundary allows."},
     {"log_barrier", log_barrier, METH_VARARGS,
      "log_barrier(s): sum log s_i, or nan when some s_i <= 0 (outside)."},
     {NULL, NULL, 0, NULL},

@@ -24,6 +24,7 @@ STALLED = 5e-6      # a line search exhausted (J no longer falls by more than it
 #                     about 1e-5 of the optimum (half the one plus the other)
 SHIFTS = (1e-8, 1e-6)      # an indefinite Hessian is shifted by these shares
 #                     of the cost's largest curvature before falling back on Gauss-Newton
+FRACTION = 0.995    # of the distance to the boundary a step may go (slacks, multipliers)
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
 COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold
 
@@ -40,12 +41,19 @@ def _solve_band(band, rhs):
 
 def _to_boundary(v, dv, rows=None):
     """Return the fraction to the boundary: the longest step <= 1 keeping 0.5 % of v > 0."""
-    return _interior_kernel.to_boundary(v, dv, _EVERY if rows is None else rows, 0.995)
+    return _interior_kernel.to_boundary(v, dv, _EVERY if rows is None else rows, FRACTION)
 
 
 def _log_barrier(s):
     """Return sum log s, or nan if some s <= 0 (outside the limits)."""
     return _interior_kernel.log_barrier(s)
+
+
+def _dual_step(mu, s, lam, sigma, ds):
+    """Return lam + a dlam, dlam = mu / s - lam - sigma ds, a its fraction to the boundary."""
+    out = np.empty(lam.size)
+    _interior_kernel.dual_step(mu, s, lam, sigma, ds, FRACTION, out)
+    return out
 
 
 _EVERY = b''    # a mask of every row
@@ -241,7 +249,7 @@ class Solver:
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
             first, longest = True, alpha
             while True:
-                trial = lim.keep_inside(x + alpha * step, x, 0.005)
+                trial = lim.keep_inside(x, step, alpha, 0.005)
                 s_trial = lim.slack(trial)
                 if projecting and not np.all(s_trial[curved] > 0.0):
                     projected = self.project(trial)
@@ -263,8 +271,7 @@ class Solver:
                         self._known = (self.cost, x, terms)
                         return x, value, True, 'converged'
                     return x, value, False, 'line search failed'
-            dlam = mu / s - lam - sigma * ds
-            lam = lam + _to_boundary(lam, dlam) * dlam
+            lam = _dual_step(mu, s, lam, sigma, ds)
             x, s, cut = trial, s_trial, alpha < longest
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):

@@ -279,15 +279,15 @@ class Limits:
             upper[high] = np.minimum(upper[high], bound[sign > 0.0])
         return lower, upper
 
-    def keep_inside(self, x, start, share):
+    def keep_inside(self, start, step, alpha, share):
         """
-        Return x with each variable keeping ``share`` of the slack to its bounds it had at start.
+        Return start + alpha step with each variable keeping ``share`` of its slack at start.
 
         The fraction-to-the-boundary rule, per variable: along a Newton step,
         every control point may approach its bound, none may reach it.
         """
-        out = np.empty(x.size)
-        _interior_kernel.keep_inside(x, start, *self.bounds, share, out)
+        out = np.empty(start.size)
+        _interior_kernel.keep_inside(start, step, alpha, *self.bounds, share, out)
         return out
 
     def push_off(self, x, width):

@@ -78,16 +78,17 @@ def test_keep_inside_clips_each_variable_toward_its_bounds_only():
     lower = np.array([-1.0, -np.inf, 0.0, -np.inf, -2.0])
     upper = np.array([1.0, 3.0, np.inf, np.inf, -1.0])
     start = np.array([0.0, 2.0, 1.0, 5.0, -1.5])
-    x = start + rng.normal(0.0, 10.0, 5)
+    step = rng.normal(0.0, 10.0, 5)
+    x = start + 0.7 * step
     out = np.empty(5)
-    _interior_kernel.keep_inside(x, start, lower, upper, 0.005, out)
+    _interior_kernel.keep_inside(start, step, 0.7, lower, upper, 0.005, out)
     with np.errstate(invalid='ignore'):                    # inf - inf where unbounded
         low = np.where(np.isfinite(lower), lower + 0.005 * (start - lower), -np.inf)
         high = np.where(np.isfinite(upper), upper - 0.005 * (upper - start), np.inf)
     assert np.array_equal(out, np.clip(x, low, high))
     assert out[3] == x[3]                                  # unbounded: unchanged
     with pytest.raises(ValueError):
-        _interior_kernel.keep_inside(x, start[:4], lower, upper, 0.005, out)
+        _interior_kernel.keep_inside(start, step[:4], 0.7, lower, upper, 0.005, out)
 
 
 def test_log_barrier_is_nan_outside():
@@ -98,3 +99,16 @@ def test_log_barrier_is_nan_outside():
         t[123] = bad
         assert np.isnan(_log_barrier(t))
     assert _log_barrier(np.empty(0)) == 0.0
+
+
+def test_dual_step_moves_the_multipliers_as_far_as_they_stay_positive():
+    rng = np.random.default_rng(9)
+    s, lam, sigma = rng.uniform(0.1, 1.0, (3, 300))
+    ds = rng.normal(0.0, 2.0, 300)
+    mu = 0.05
+    dlam = mu / s - lam - sigma * ds
+    step = min(1.0, 0.995 * np.min(lam[dlam < 0.0] / -dlam[dlam < 0.0]))
+    from rehab_traj_planner.solvers.interior import _dual_step
+    new = _dual_step(mu, s, lam, sigma, ds)
+    assert np.array_equal(new, lam + step * dlam)
+    assert step < 1.0 and np.min(new / lam) == pytest.approx(0.005, abs=1e-12)
