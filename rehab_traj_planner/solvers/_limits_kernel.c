@@ -1,7 +1,8 @@
 /*
  * The rows of solvers.limits, compiled. Rows g(x) <= b touch a few neighbouring free
  * variables: cols (R, W) ascending, coefs (R, W), padding entries of coefficient 0.
- * For them: G x, G^T y and G^T diag(sigma) G into LAPACK upper band storage.
+ * For them: G x, G^T y and G^T diag(sigma) G into LAPACK upper band storage, and fused
+ * for the interior point: its Newton terms in one pass, the slacks with their log barrier.
  *
  * And the hand-corridor rows at their check times: the hand's signed distance
  * d = n . (hand(q) - hand0) from the start-goal line (eq. 1) and its gradient
@@ -140,6 +141,39 @@ rows_shape(Py_buffer *cols, Py_buffer *coefs, Py_ssize_t rows, Py_ssize_t size, 
 
 enum { APPLY = 0, TRANSPOSE = 1, GRAM = 2 };
 
+/* Row r's products, each in one place: g . v[c], out[c] += y g, out += sigma g g^T (band). */
+static double
+row_apply(const long long *c, const double *g, int width, const double *v)
+{
+    double total = 0.0;
+    for (int k = 0; k < width; k++)
+        total += g[k] * v[c[k]];
+    return total;
+}
+
+static void
+row_transpose(const long long *c, const double *g, int width, double y, double *out)
+{
+    for (int k = 0; k < width; k++)
+        out[c[k]] += g[k] * y;
+}
+
+static void
+row_gram(const long long *c, const double *g, int width, double sigma, double *band,
+         Py_ssize_t size)
+{
+    if (sigma == 0.0)
+        return;
+    for (int k = 0; k < width; k++) {
+        if (g[k] == 0.0)
+            continue;
+        for (int a = 0; a <= k; a++)      /* a column listed twice: both products */
+            if (g[a] != 0.0)
+                band[(BAND + c[a] - c[k]) * size + c[k]] +=
+                    (a < k && c[a] == c[k] ? 2.0 : 1.0) * sigma * g[k] * g[a];
+    }
+}
+
 /*
  * rows(mode, cols, coefs, v, out): G x into out (APPLY, v = x), out += G^T y
  * (TRANSPOSE, v = y), or out += G^T diag(sigma) G in upper band storage (GRAM, v = sigma).
@@ -168,28 +202,99 @@ rows(PyObject *Py_UNUSED(self), PyObject *args)
     for (Py_ssize_t r = 0; r < n; r++) {
         const double *g = coefs + r * width;
         const long long *c = cols + r * width;
-        if (mode == APPLY) {
-            double total = 0.0;
-            for (int k = 0; k < width; k++)
-                total += g[k] * v[c[k]];
-            out[r] = total;
-        } else if (mode == TRANSPOSE) {
-            for (int k = 0; k < width; k++)
-                out[c[k]] += g[k] * v[r];
-        } else if (v[r] != 0.0) {
-            for (int k = 0; k < width; k++) {
-                if (g[k] == 0.0)
-                    continue;
-                for (int a = 0; a <= k; a++)      /* a column listed twice: both products */
-                    if (g[a] != 0.0)
-                        out[(BAND + c[a] - c[k]) * size + c[k]] +=
-                            (a < k && c[a] == c[k] ? 2.0 : 1.0) * v[r] * g[k] * g[a];
-            }
-        }
+        if (mode == APPLY)
+            out[r] = row_apply(c, g, width, v);
+        else if (mode == TRANSPOSE)
+            row_transpose(c, g, width, v[r], out);
+        else
+            row_gram(c, g, width, v[r], out, size);
     }
     result = Py_NewRef(Py_None);
 done:
     for (int i = 0; i < 4; i++)
+        PyBuffer_Release(&b[i]);
+    return result;
+}
+
+/*
+ * barrier(cols, coefs, s, lam, mu, grad, sigma, barrier_grad, band): the interior point's
+ * Newton terms in one pass: sigma = lam / s, barrier_grad = grad + G^T (mu / s) and
+ * band = G^T diag(sigma) G (upper band storage), with rows' products.
+ */
+static PyObject *
+barrier(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    int width;
+    double mu;
+    Py_buffer b[8];
+    if (!PyArg_ParseTuple(args, "y*y*y*y*dy*w*w*w*", &b[0], &b[1], &b[2], &b[3], &mu, &b[4],
+                          &b[5], &b[6], &b[7]))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
+    const Py_ssize_t n = b[2].len / dsz, size = b[4].len / dsz;
+    if (n == 0 || b[3].len != n * dsz || b[5].len != n * dsz || b[6].len != size * dsz
+        || b[7].len != (BAND + 1) * size * dsz) {
+        PyErr_SetString(PyExc_ValueError, "barrier: inconsistent sizes");
+        goto done;
+    }
+    if (rows_shape(&b[0], &b[1], n, size, &width) < 0)
+        goto done;
+    const long long *cols = b[0].buf;
+    const double *coefs = b[1].buf, *s = b[2].buf, *lam = b[3].buf, *grad = b[4].buf;
+    double *sigma = b[5].buf, *out = b[6].buf, *band = b[7].buf;
+    for (Py_ssize_t i = 0; i < size; i++)
+        out[i] = 0.0;
+    for (Py_ssize_t i = 0; i < (BAND + 1) * size; i++)
+        band[i] = 0.0;
+    for (Py_ssize_t r = 0; r < n; r++) {
+        sigma[r] = lam[r] / s[r];
+        row_transpose(cols + r * width, coefs + r * width, width, mu / s[r], out);
+        row_gram(cols + r * width, coefs + r * width, width, sigma[r], band, size);
+    }
+    for (Py_ssize_t i = 0; i < size; i++)
+        out[i] = grad[i] + out[i];
+    result = Py_NewRef(Py_None);
+done:
+    for (int i = 0; i < 8; i++)
+        PyBuffer_Release(&b[i]);
+    return result;
+}
+
+/*
+ * slack_barrier(cols, coefs, bounds, x, s) -> sum log s: the slacks s = b - G x and the
+ * log barrier, nan when some s_r <= 0 (outside).
+ */
+static PyObject *
+slack_barrier(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    int width;
+    Py_buffer b[5];
+    if (!PyArg_ParseTuple(args, "y*y*y*y*w*", &b[0], &b[1], &b[2], &b[3], &b[4]))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
+    const Py_ssize_t n = b[2].len / dsz, size = b[3].len / dsz;
+    if (n == 0 || b[4].len != n * dsz) {
+        PyErr_SetString(PyExc_ValueError, "slack_barrier: inconsistent sizes");
+        goto done;
+    }
+    if (rows_shape(&b[0], &b[1], n, size, &width) < 0)
+        goto done;
+    const long long *cols = b[0].buf;
+    const double *coefs = b[1].buf, *bounds = b[2].buf, *x = b[3].buf;
+    double *s = b[4].buf, total = 0.0;
+    int inside = 1;
+    for (Py_ssize_t r = 0; r < n; r++) {
+        s[r] = bounds[r] - row_apply(cols + r * width, coefs + r * width, width, x);
+        if (inside && !(s[r] > 0.0))
+            inside = 0;
+        if (inside)
+            total += log(s[r]);
+    }
+    result = PyFloat_FromDouble(inside ? total : NAN);
+done:
+    for (int i = 0; i < 5; i++)
         PyBuffer_Release(&b[i]);
     return result;
 }
@@ -199,6 +304,12 @@ static PyMethodDef methods[] = {
      "distances(line, p, seg, basis, fixed, size, d, coefs): the hand's distance from the\n"
      "line at the checks and, unless coefs is empty, its gradient on their 12 local\n"
      "variables (0 on fixed control points)."},
+    {"barrier", barrier, METH_VARARGS,
+     "barrier(cols, coefs, s, lam, mu, grad, sigma, barrier_grad, band): sigma = lam / s,\n"
+     "barrier_grad = grad + G^T (mu / s), band = G^T diag(sigma) G (upper band storage)."},
+    {"slack_barrier", slack_barrier, METH_VARARGS,
+     "slack_barrier(cols, coefs, bounds, x, s) -> sum log s: s = bounds - G x, and the log\n"
+     "barrier (nan when some s <= 0)."},
     {"rows", rows, METH_VARARGS,
      "rows(mode, cols, coefs, v, out): G x (mode 0), out += G^T y (1) or\n"
      "out += G^T diag(sigma) G in upper band storage (2)."},

@@ -44,11 +44,6 @@ def _to_boundary(v, dv, rows=None):
     return _interior_kernel.to_boundary(v, dv, _EVERY if rows is None else rows, FRACTION)
 
 
-def _log_barrier(s):
-    """Return sum log s, or nan if some s <= 0 (outside the limits)."""
-    return _interior_kernel.log_barrier(s)
-
-
 def _dual_step(mu, s, lam, sigma, ds):
     """Return lam + a dlam, dlam = mu / s - lam - sigma ds, a its fraction to the boundary."""
     out = np.empty(lam.size)
@@ -207,7 +202,7 @@ class Solver:
         scale = max(terms[0], 1e-300) / m
         mu_final = self.tol * scale     # the barrier's share of J at the end: tol
         mu = max(self.mu_start * scale, mu_final)
-        s = lim.slack(x)
+        s, log_s = lim.slack_barrier(x)
         lam = mu / s
         cut, jammed = False, 0
         for k in range(self.max_iterations):
@@ -218,10 +213,7 @@ class Solver:
             # Primal-dual weights: a variable pressed on its bound (slack ~1e-10 after the
             # per-variable fraction to the boundary) leaves it as soon as lambda drops;
             # the primal mu / s^2 would pin it, doubling its slack per step at best.
-            sigma = lam / s
-            sigma_band = np.zeros_like(terms[2])
-            lim.add_weighted(sigma_band, sigma)
-            barrier_grad = grad + lim.transpose(mu / s)
+            sigma, barrier_grad, sigma_band = lim.barrier_terms(grad, s, lam, mu, terms[2])
             step = _direction(terms, sigma_band, -barrier_grad)
             if step is None or not np.isfinite(value):
                 return x, value, False, 'no descent direction'
@@ -244,18 +236,17 @@ class Solver:
             projecting = self.project is not None and alpha < JAMMED
             if projecting:
                 alpha = _to_boundary(s, ds, general & ~curved)
-            phi = value - mu * _log_barrier(s)
+            phi = value - mu * log_s
             # At the quadrature's noise floor the merit cannot fall any more: done.
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
             first, longest = True, alpha
             while True:
                 trial = lim.keep_inside(x, step, alpha, 0.005)
-                s_trial = lim.slack(trial)
+                s_trial, barrier = lim.slack_barrier(trial)
                 if projecting and not np.all(s_trial[curved] > 0.0):
                     projected = self.project(trial)
                     if projected is not None:
-                        trial, s_trial = projected, lim.slack(projected)
-                barrier = _log_barrier(s_trial)
+                        trial, (s_trial, barrier) = projected, lim.slack_barrier(projected)
                 if not math.isnan(barrier):
                     candidate = self.cost(trial, 2 if first else 0)
                     first = False
@@ -272,7 +263,7 @@ class Solver:
                         return x, value, True, 'converged'
                     return x, value, False, 'line search failed'
             lam = _dual_step(mu, s, lam, sigma, ds)
-            x, s, cut = trial, s_trial, alpha < longest
+            x, s, log_s, cut = trial, s_trial, barrier, alpha < longest
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined'

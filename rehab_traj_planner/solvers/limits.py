@@ -307,6 +307,39 @@ class Limits:
     def strict(self, x):
         return all(np.all(part.slack(x) > 0.0) for part in self.sets)
 
+    @functools.cached_property
+    def _linear(self):
+        """Return the one set when it is linear (its products fused, compiled), else None."""
+        one = self.sets[0] if len(self.sets) == 1 else None
+        return one if isinstance(one, LinearLimits) else None
+
+    def barrier_terms(self, grad, s, lam, mu, like):
+        """
+        Return the interior point's Newton terms at slacks s and multipliers lam.
+
+        sigma = lam / s, grad + G^T (mu / s) and G^T diag(sigma) G, a band shaped like ``like``.
+        """
+        band = np.empty_like(like)
+        linear = self._linear
+        if linear is None:
+            sigma = lam / s
+            band[:] = 0.0
+            self.add_weighted(band, sigma)
+            return sigma, grad + self.transpose(mu / s), band
+        sigma, barrier_grad = np.empty(s.size), np.empty(grad.size)
+        _limits_kernel.barrier(linear.cols, linear.coefs, s, lam, mu, grad, sigma,
+                               barrier_grad, band)
+        return sigma, barrier_grad, band
+
+    def slack_barrier(self, x):
+        """Return the slacks b - g(x) and their log barrier sum log s (nan outside)."""
+        linear = self._linear
+        if linear is None:
+            s = self.slack(x)
+            return s, _interior_kernel.log_barrier(s)
+        s = np.empty(len(linear))
+        return s, _limits_kernel.slack_barrier(linear.cols, linear.coefs, linear.bounds, x, s)
+
     def linearize(self, x):
         for part in self.sets:
             part.linearize(x)

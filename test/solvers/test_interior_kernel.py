@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from rehab_traj_planner.solvers import _interior_kernel
-from rehab_traj_planner.solvers.interior import _log_barrier, _solve_band, _to_boundary
+from rehab_traj_planner.solvers.interior import _solve_band, _to_boundary
 from rehab_traj_planner.solvers.spline import BAND
 from scipy.linalg import solve
 
@@ -89,6 +89,10 @@ def test_keep_inside_clips_each_variable_toward_its_bounds_only():
     assert out[3] == x[3]                                  # unbounded: unchanged
     with pytest.raises(ValueError):
         _interior_kernel.keep_inside(start, step[:4], 0.7, lower, upper, 0.005, out)
+
+
+def _log_barrier(s):
+    return _interior_kernel.log_barrier(s)
 
 
 def test_log_barrier_is_nan_outside():

@@ -107,3 +107,37 @@ def test_row_products_are_the_dense_ones_with_a_column_listed_twice():
     inside = j - i <= 11
     assert np.allclose(band[11 + i[inside] - j[inside], j[inside]], full[i[inside], j[inside]],
                        rtol=1e-12, atol=1e-12)
+
+
+def test_fused_barrier_products_equal_the_separate_ones_bit_for_bit():
+    # Limits with one linear set take the fused compiled pass (barrier, slack_barrier); it
+    # must give the interior point exactly what the separate row products give.
+    from rehab_traj_planner.solvers import _interior_kernel
+    from rehab_traj_planner.solvers.limits import Limits, LinearLimits
+    from rehab_traj_planner.solvers.spline import BAND
+    problem = reach_problem(dataclasses.replace(NORMAL, max_excursion=0.3), POSTURES['S1'],
+                            POSTURES['T2'], 0.9)
+    path = QuinticPath(problem, split(uniform(9), {0, 4}, 4))
+    linear = LinearLimits(path)
+    limits = Limits([linear])
+    assert limits._linear is linear
+    rng = np.random.default_rng(4)
+    from rehab_traj_planner.solvers.fast import _Attempt
+    x = _Attempt(problem, path.breaks).anchor          # strictly inside every limit
+    assert linear.slack(x).min() > 0.0
+    s, lam = rng.uniform(1e-6, 1.0, (2, len(linear)))
+    grad, mu = rng.normal(size=2 * path.free), 3e-4
+    like = np.ones((BAND + 1, 2 * path.free))
+    sigma, barrier_grad, band = limits.barrier_terms(grad, s, lam, mu, like)
+    expected_band = np.zeros_like(like)
+    linear.add_weighted(expected_band, lam / s)
+    assert np.array_equal(sigma, lam / s)
+    assert np.array_equal(barrier_grad, grad + linear.transpose(mu / s))
+    assert np.array_equal(band, expected_band)
+    slack, log_s = limits.slack_barrier(x)
+    assert np.array_equal(slack, linear.slack(x))
+    assert log_s == _interior_kernel.log_barrier(slack)
+    outside = x.copy()
+    outside[0] = 10.0                                     # beyond the shoulder's range
+    slack, log_s = limits.slack_barrier(outside)
+    assert np.isnan(log_s) and np.array_equal(slack, linear.slack(outside))
