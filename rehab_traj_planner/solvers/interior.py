@@ -14,7 +14,7 @@ from rehab_traj_planner.solvers.spline import BAND
 
 
 JAMMED = 0.1        # an interior-point step this short re-centres the barrier,
-JAM_LIMIT = 100     # ... unless so many in a row were: then the barrier falls as usual
+JAM_LIMIT = 100     # ... unless so many in a row were (no corridor): the barrier falls
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
 #                     is at the quadrature's noise floor: a new l = l0 crossing changes
 #                     the quadrature rule of its segment, and J jumps by its error
@@ -204,6 +204,9 @@ class Solver:
         mu = max(self.mu_start * scale, mu_final)
         s, log_s = lim.slack_barrier(x)
         lam = mu / s
+        # Without curved rows a long run of short steps is the per-variable clip jamming,
+        # which re-centring does not undo; the corridor's curved edge needs re-centring.
+        jam_limit = JAM_LIMIT if not np.any(curved) else math.inf
         cut, jammed = False, 0
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
@@ -268,7 +271,7 @@ class Solver:
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined'
             jammed = jammed + 1 if alpha < JAMMED else 0
-            if 0 < jammed < JAM_LIMIT:
+            if 0 < jammed < jam_limit:
                 # Short steps: the iterate left the central path; aim the barrier at a
                 # tenth of the mean complementarity again, which spreads the slacks.
                 mu = max(mu, 0.1 * float(np.mean(s * lam)))

@@ -269,7 +269,11 @@ NARROW_CORRIDORS = {
     # ... and a re-solve for the stray check crept along it past the former 100 iterations
     # (corridor sweep seed 21).
     '240 mm, 5.0 s': ((-17.88554302, 18.25132821), (78.11115089, 43.50902815), 5.01450773,
-                      0.240419)}
+                      0.240419),
+    # ... and there the barrier must stay re-centred, however long the short steps last
+    # (seed 19; the run limit for jammed steps holds without curved rows only).
+    '75 mm, 3.0 s': ((-6.05712082, 29.57740842), (65.03027974, 41.67828825), 3.00850073,
+                     0.074554)}
 
 
 @pytest.mark.parametrize('case', sorted(NARROW_CORRIDORS))
