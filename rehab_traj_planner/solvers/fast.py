@@ -432,7 +432,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     return refined, x, value, ok, message
 
 
-def solve_fast(problem, *, segments=None, max_iterations=400, tol=1e-10, deadline=None,
+def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadline=None,
                initial=None):
     """
     Solve the minimum-torque reach to convergence in milliseconds.
@@ -445,7 +445,8 @@ def solve_fast(problem, *, segments=None, max_iterations=400, tol=1e-10, deadlin
     (a JointSolution of the same problem) replaces the initial guesses, e.g.
     to converge a plan at a finer resolution. ``max_iterations`` bounds each of
     its Newton and interior-point solves (a path pressed on its bounds for
-    seconds can need 300). Raises InfeasibleError when the limits admit no path.
+    seconds can need 300, one creeping along the corridor's curved edge 650). Raises
+    InfeasibleError when the limits admit no path.
     """
     if problem.cost != 'torque':
         raise ValueError(f"the fast solver optimises 'torque', not {problem.cost!r}")

@@ -270,6 +270,10 @@ NARROW_CORRIDORS = {
     # (corridor sweep seed 21).
     '240 mm, 5.0 s': ((-17.88554302, 18.25132821), (78.11115089, 43.50902815), 5.01450773,
                       0.240419),
+    # ... and along its edge Armijo cut the steps to 1e-3 for 650 iterations, past the
+    # former limit of 600 (near corridor sweep seed 24, which needed 550, past 400) ...
+    '197 mm, 3.7 s': ((-16.48810507, 50.79573251), (69.78259219, 15.58907131), 3.71765336,
+                      0.196737),
     # ... and there the barrier must stay re-centred, however long the short steps last
     # (seed 19; the run limit for jammed steps holds without curved rows only).
     '75 mm, 3.0 s': ((-6.05712082, 29.57740842), (65.03027974, 41.67828825), 3.00850073,
