@@ -68,6 +68,8 @@ def test_identify_recovers_the_hidden_patient_applies_it_and_plans_with_it(sessi
         **FLEXOR_TIGHTNESS.parameters, 'identify.apply': True,
         'identify.output_file': str(out), 'identify.holds_file': str(holds),
         'identify.settle_time': 0.6, 'identify.average_time': 0.2,
+        # At 0.01 rad/s (the default) an arm still settling can hold M qdd ~ 0.1 N m.
+        'identify.rest_velocity': 0.002,
         'identify.grid': [3, 3]})   # 9 holds (the default 16 cost CI twice the time)
     assert wait_until(lambda: client.count('joint_states') > 0, 10.0)
     assert identify.wait_for_service(timeout_sec=10.0)
