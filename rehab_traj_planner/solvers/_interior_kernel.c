@@ -1,8 +1,9 @@
 /*
  * The vector work of one interior-point iteration (solvers.interior), compiled: the
  * Newton system's banded Cholesky solve, the fraction to the boundary, the per-variable
- * clip inside the bounds, the log barrier and the multipliers' step. Each replaced 2-10 NumPy or LAPACK calls
- * whose overhead, not their arithmetic, was most of an iteration's time.
+ * clip inside the bounds and the multipliers' step (the log barrier of the slacks is in
+ * _limits_kernel.c). Each replaced 2-10 NumPy or LAPACK calls whose overhead, not their
+ * arithmetic, was most of an iteration's time.
  *
  * Band matrices are in LAPACK upper band storage, BAND = 11 superdiagonals, C order:
  * A[i][j] (i <= j <= i + BAND) at band[(BAND + i - j) * n + j].
@@ -221,26 +222,6 @@ done:
     return result;
 }
 
-static PyObject *
-log_barrier(PyObject *self, PyObject *args)
-{
-    Py_buffer s;
-    if (!PyArg_ParseTuple(args, "y*", &s))
-        return NULL;
-    const Py_ssize_t n = s.len / (Py_ssize_t)sizeof(double);
-    const double *a = s.buf;
-    double total = 0.0;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        if (!(a[i] > 0.0)) {
-            total = NAN;
-            break;
-        }
-        total += log(a[i]);
-    }
-    PyBuffer_Release(&s);
-    return PyFloat_FromDouble(total);
-}
-
 static PyMethodDef methods[] = {
     {"band_solve", band_solve, METH_VARARGS,
      "band_solve(band, rhs, out): out = A^{-1} rhs for A symmetric positive definite in\n"
@@ -255,8 +236,6 @@ static PyMethodDef methods[] = {
     {"dual_step", dual_step, METH_VARARGS,
      "dual_step(mu, s, lam, sigma, ds, fraction, out): lam moved along\n"
      "dlam = mu / s - lam - sigma ds as far as the fraction to the boundary allows."},
-    {"log_barrier", log_barrier, METH_VARARGS,
-     "log_barrier(s): sum log s_i, or nan when some s_i <= 0 (outside)."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -264,7 +243,7 @@ static struct PyModuleDef module = {
     .m_base = PyModuleDef_HEAD_INIT,
     .m_name = "_interior_kernel",
     .m_doc = "Compiled vector work of solvers.interior: banded Cholesky, fraction to the "
-             "boundary, clip, log barrier.",
+             "boundary, clip, multipliers' step.",
     .m_size = -1,
     .m_methods = methods,
 };

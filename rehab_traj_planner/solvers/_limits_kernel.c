@@ -2,7 +2,8 @@
  * The rows of solvers.limits, compiled. Rows g(x) <= b touch a few neighbouring free
  * variables: cols (R, W) ascending, coefs (R, W), padding entries of coefficient 0.
  * For them: G x, G^T y and G^T diag(sigma) G into LAPACK upper band storage, and fused
- * for the interior point: its Newton terms in one pass, the slacks with their log barrier.
+ * for the interior point: its Newton terms in one pass, the log barrier of slacks, and the
+ * linear rows' slacks with their log barrier in one pass.
  *
  * And the hand-corridor rows at their check times: the hand's signed distance
  * d = n . (hand(q) - hand0) from the start-goal line (eq. 1) and its gradient
@@ -262,8 +263,36 @@ done:
 }
 
 /*
- * slack_barrier(cols, coefs, bounds, x, s) -> sum log s: the slacks s = b - G x and the
- * log barrier, nan when some s_r <= 0 (outside).
+ * The log barrier sum log s_r of slacks, nan when some s_r <= 0 (outside): summed in
+ * order, so every caller gets the same value for the same slacks.
+ */
+static double
+log_sum(const double *s, Py_ssize_t n)
+{
+    double total = 0.0;
+    for (Py_ssize_t r = 0; r < n; r++) {
+        if (!(s[r] > 0.0))
+            return NAN;
+        total += log(s[r]);
+    }
+    return total;
+}
+
+/* log_barrier(s) -> sum log s, nan when some s <= 0 (slacks of any rows). */
+static PyObject *
+log_barrier(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer s;
+    if (!PyArg_ParseTuple(args, "y*", &s))
+        return NULL;
+    const double total = log_sum(s.buf, s.len / (Py_ssize_t)sizeof(double));
+    PyBuffer_Release(&s);
+    return PyFloat_FromDouble(total);
+}
+
+/*
+ * slack_barrier(cols, coefs, bounds, x, s) -> sum log s: the slacks s = b - G x and their
+ * log barrier (log_sum).
  */
 static PyObject *
 slack_barrier(PyObject *Py_UNUSED(self), PyObject *args)
@@ -283,16 +312,10 @@ slack_barrier(PyObject *Py_UNUSED(self), PyObject *args)
         goto done;
     const long long *cols = b[0].buf;
     const double *coefs = b[1].buf, *bounds = b[2].buf, *x = b[3].buf;
-    double *s = b[4].buf, total = 0.0;
-    int inside = 1;
-    for (Py_ssize_t r = 0; r < n; r++) {
+    double *s = b[4].buf;
+    for (Py_ssize_t r = 0; r < n; r++)
         s[r] = bounds[r] - row_apply(cols + r * width, coefs + r * width, width, x);
-        if (inside && !(s[r] > 0.0))
-            inside = 0;
-        if (inside)
-            total += log(s[r]);
-    }
-    result = PyFloat_FromDouble(inside ? total : NAN);
+    result = PyFloat_FromDouble(log_sum(s, n));
 done:
     for (int i = 0; i < 5; i++)
         PyBuffer_Release(&b[i]);
@@ -307,6 +330,8 @@ static PyMethodDef methods[] = {
     {"barrier", barrier, METH_VARARGS,
      "barrier(cols, coefs, s, lam, mu, grad, sigma, barrier_grad, band): sigma = lam / s,\n"
      "barrier_grad = grad + G^T (mu / s), band = G^T diag(sigma) G (upper band storage)."},
+    {"log_barrier", log_barrier, METH_VARARGS,
+     "log_barrier(s) -> sum log s, or nan when some s <= 0 (outside)."},
     {"slack_barrier", slack_barrier, METH_VARARGS,
      "slack_barrier(cols, coefs, bounds, x, s) -> sum log s: s = bounds - G x, and the log\n"
      "barrier (nan when some s <= 0)."},

@@ -336,7 +336,7 @@ class Limits:
         linear = self._linear
         if linear is None:
             s = self.slack(x)
-            return s, _interior_kernel.log_barrier(s)
+            return s, _limits_kernel.log_barrier(s)
         s = np.empty(len(linear))
         return s, _limits_kernel.slack_barrier(linear.cols, linear.coefs, linear.bounds, x, s)
 

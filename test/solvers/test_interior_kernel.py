@@ -91,20 +91,6 @@ def test_keep_inside_clips_each_variable_toward_its_bounds_only():
         _interior_kernel.keep_inside(start, step[:4], 0.7, lower, upper, 0.005, out)
 
 
-def _log_barrier(s):
-    return _interior_kernel.log_barrier(s)
-
-
-def test_log_barrier_is_nan_outside():
-    s = np.random.default_rng(2).uniform(1e-9, 10.0, 500)
-    assert _log_barrier(s) == pytest.approx(np.sum(np.log(s)), rel=1e-14)
-    for bad in (0.0, -1e-300, np.nan):
-        t = s.copy()
-        t[123] = bad
-        assert np.isnan(_log_barrier(t))
-    assert _log_barrier(np.empty(0)) == 0.0
-
-
 def test_dual_step_moves_the_multipliers_as_far_as_they_stay_positive():
     rng = np.random.default_rng(9)
     s, lam, sigma = rng.uniform(0.1, 1.0, (3, 300))

@@ -112,7 +112,6 @@ def test_row_products_are_the_dense_ones_with_a_column_listed_twice():
 def test_fused_barrier_products_equal_the_separate_ones_bit_for_bit():
     # Limits with one linear set take the fused compiled pass (barrier, slack_barrier); it
     # must give the interior point exactly what the separate row products give.
-    from rehab_traj_planner.solvers import _interior_kernel
     from rehab_traj_planner.solvers.limits import Limits, LinearLimits
     from rehab_traj_planner.solvers.spline import BAND
     problem = reach_problem(dataclasses.replace(NORMAL, max_excursion=0.3), POSTURES['S1'],
@@ -136,8 +135,18 @@ def test_fused_barrier_products_equal_the_separate_ones_bit_for_bit():
     assert np.array_equal(band, expected_band)
     slack, log_s = limits.slack_barrier(x)
     assert np.array_equal(slack, linear.slack(x))
-    assert log_s == _interior_kernel.log_barrier(slack)
+    assert log_s == _limits_kernel.log_barrier(slack)
     outside = x.copy()
     outside[0] = 10.0                                     # beyond the shoulder's range
     slack, log_s = limits.slack_barrier(outside)
     assert np.isnan(log_s) and np.array_equal(slack, linear.slack(outside))
+
+
+def test_log_barrier_is_nan_outside():
+    s = np.random.default_rng(2).uniform(1e-9, 10.0, 500)
+    assert _limits_kernel.log_barrier(s) == pytest.approx(np.sum(np.log(s)), rel=1e-14)
+    for bad in (0.0, -1e-300, np.nan):
+        t = s.copy()
+        t[123] = bad
+        assert np.isnan(_limits_kernel.log_barrier(t))
+    assert _limits_kernel.log_barrier(np.empty(0)) == 0.0
