@@ -319,14 +319,12 @@ class Limits:
 
         sigma = lam / s, grad + G^T (mu / s) and G^T diag(sigma) G, a band shaped like ``like``.
         """
-        band = np.empty_like(like)
         linear = self._linear
         if linear is None:
-            sigma = lam / s
-            band[:] = 0.0
+            sigma, band = lam / s, np.zeros_like(like)
             self.add_weighted(band, sigma)
             return sigma, grad + self.transpose(mu / s), band
-        sigma, barrier_grad = np.empty(s.size), np.empty(grad.size)
+        sigma, barrier_grad, band = np.empty(s.size), np.empty(grad.size), np.empty_like(like)
         _limits_kernel.barrier(linear.cols, linear.coefs, s, lam, mu, grad, sigma,
                                barrier_grad, band)
         return sigma, barrier_grad, band
