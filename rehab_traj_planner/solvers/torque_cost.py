@@ -38,7 +38,6 @@ class _Nodes:
         self.muscles = muscles
         xg, wg = gauss(NODES)
         self.gauss = np.concatenate((xg, wg))
-        self.h = path.h
 
     def crossings(self, p):
         """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
@@ -63,9 +62,8 @@ class TorqueCost:
         """Return J and, by mode, its gradient and Hessian (bands) over all control points p."""
         grad = np.zeros(self.size) if mode != VALUE else _EMPTY
         hess = np.zeros((BAND + 1, self.size)) if mode != VALUE else _EMPTY
-        quad = self.quadrature
         cost = _torque_kernel.accumulate(mode, self.arm, self.muscles, p, self.path.coef,
-                                         quad.h, quad.gauss, grad, hess)
+                                         self.path.h, self.quadrature.gauss, grad, hess)
         return cost, grad, hess
 
     def __call__(self, x, order=2):

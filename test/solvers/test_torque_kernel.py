@@ -156,7 +156,7 @@ def test_inconsistent_buffers_are_an_error_not_a_crash():
                     uniform(8)).cost
     p = np.zeros((cost.path.count, 2))
     grad, hess = np.zeros(p.size), np.zeros((12, p.size))
-    coef, h, nodes = cost.path.coef, cost.quadrature.h, cost.quadrature.gauss
+    coef, h, nodes = cost.path.coef, cost.path.h, cost.quadrature.gauss
     with pytest.raises(ValueError, match='inconsistent sizes'):
         accumulate(1, cost.arm, cost.muscles, p[1:], coef, h, nodes, grad, hess)
     with pytest.raises(ValueError, match='inconsistent sizes'):
