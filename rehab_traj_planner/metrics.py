@@ -667,7 +667,7 @@ def trajectory_metrics(t, hand, speed=None, tc_method: str = 'chord') -> Traject
     (s); ``tc_method`` as for total_curvature().
     """
     _check_tc_method(tc_method)
-    return _trajectory_metrics(*_as_movement(t, hand, speed), tc_method)[0]
+    return _trajectory_metrics(*_as_movement(t, hand, speed), tc_method)
 
 
 def movement_report(t, hand, speed, q, start, goal) -> Tuple[TrajectoryMetrics, DetourReport]:
@@ -677,8 +677,8 @@ def movement_report(t, hand, speed, q, start, goal) -> Tuple[TrajectoryMetrics, 
     The samples are validated and the path put in its chord frame once.
     """
     t, p, v = _as_movement(t, hand, speed)
-    metrics, nc = _trajectory_metrics(t, p, v, 'chord')
-    return metrics, _detour_report(t, v, nc, q, start, goal)
+    metrics = _trajectory_metrics(t, p, v, 'chord')
+    return metrics, _detour_report(t, v, metrics.nc, q, start, goal)
 
 
 def _as_movement(t, hand, speed):
@@ -690,10 +690,10 @@ def _as_movement(t, hand, speed):
 
 
 def _trajectory_metrics(t, p, v, tc_method):
-    """Return trajectory_metrics() of validated samples, and NC."""
+    """Return trajectory_metrics() of validated samples."""
     ci = _curvature_indices(p, tc_method)
     v_pk, t_pk = _peak(t, v)
     return TrajectoryMetrics(
         nc=ci.nc, mxc=ci.mxc, mdc=ci.mdc, tc=ci.tc, w=ci.w,
         peak_speed=v_pk, peak_time_percent=t_pk, mean_speed=_mean_speed(t, v),
-    ), ci.nc
+    )
