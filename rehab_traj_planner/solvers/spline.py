@@ -205,9 +205,7 @@ class QuinticPath:
 
     def locate(self, t):
         """Return segment index and local coordinate x in [0, 1] of times t, s."""
-        t = np.clip(np.asarray(t, dtype=float), 0.0, self.tf)
-        seg = np.clip(np.searchsorted(self.starts, t, side='right') - 1, 0, self.segments - 1)
-        return seg, np.clip((t - self.starts[seg]) / self.h[seg], 0.0, 1.0)
+        return _locate(self.starts, self.h, np.clip(np.asarray(t, dtype=float), 0.0, self.tf))
 
     def basis(self, seg, x, orders=3):
         """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
@@ -286,6 +284,12 @@ class QuinticPath:
         return velocity_scale(self.breaks, self.tf)
 
 
+def _locate(starts, h, t):
+    """Return the segment of each t (breaks ``starts``, lengths ``h``) and x in [0, 1] on it."""
+    seg = np.minimum(np.maximum(np.searchsorted(starts, t, side='right') - 1, 0), h.size - 1)
+    return seg, np.minimum(np.maximum((t - starts[seg]) / h[seg], 0.0), 1.0)
+
+
 def windows(values):
     """Return rows i .. i + 5 of (N + 5, ...) values for every segment i, a view: (N, 6, ...)."""
     values = np.ascontiguousarray(values)
@@ -357,8 +361,7 @@ def interpolate(breaks, duration, values):
     b = np.fromiter(breaks, float, len(breaks))
     x = np.minimum(np.maximum(greville(breaks), 0.0), 1.0)
     count = x.size
-    seg = np.minimum(np.maximum(np.searchsorted(b, x, side='right') - 1, 0), b.size - 2)
-    local = np.minimum(np.maximum((x - b[seg]) / (b[seg + 1] - b[seg]), 0.0), 1.0)
+    seg, local = _locate(b, np.diff(b), x)
     # Row i: B_{seg_i + a}(x_i), a = 0..5, from the segment polynomials.
     rows = np.einsum('ip,iap->ia', local[:, None] ** np.arange(WIDTH),
                      segment_polynomials(breaks)[seg])
