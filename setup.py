@@ -26,12 +26,14 @@ setup(
         ('share/' + package_name, ['package.xml']),
     ] + config_data_files(),
     # The hot loops of the fast solver, compiled: the torque cost's pass over the
-    # segments, the limits' rows and the interior point's vector work
-    # (solvers/_torque_kernel.c, _limits_kernel.c, _interior_kernel.c).
+    # segments, the limits' rows, the interior point's vector work and the spline's
+    # segment polynomials (solvers/_torque_kernel.c, _limits_kernel.c,
+    # _interior_kernel.c, _spline_kernel.c).
     ext_modules=[Extension(f'rehab_traj_planner.solvers.{name}',
                            [f'rehab_traj_planner/solvers/{name}.c'],
                            extra_compile_args=['-O3', '-std=c99'])
-                 for name in ('_torque_kernel', '_limits_kernel', '_interior_kernel')],
+                 for name in ('_torque_kernel', '_limits_kernel', '_interior_kernel',
+                              '_spline_kernel')],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='rehab_traj_planner developers',

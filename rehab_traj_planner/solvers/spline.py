@@ -16,6 +16,7 @@ import functools
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.polynomial import legendre
+from rehab_traj_planner.solvers import _spline_kernel
 from scipy.interpolate import BSpline, PPoly
 from scipy.linalg import get_lapack_funcs, LinAlgError
 
@@ -45,82 +46,16 @@ def split(breaks, which, parts):
     return tuple(float(v) for v in np.concatenate((b[:1], inner)))
 
 
-def _recursion_tables():
-    """
-    Return the index tables of the Cox-de Boor levels p = 2 .. 5 on segment k.
-
-    Level p holds B_{k+5-p+j,p}, j = 0 .. p. Its pair r = 0 .. p - 1 is
-    B_{i,p-1}, i = k+6-p+r, with lo = t_i and hi = t_{i+p} (``lo``, ``hi``: rows
-    of the nearby knots); it feeds B_{i-1,p} (j = r) by (hi - t) / (hi - lo) = A - C x
-    and B_{i,p} (j = r + 1) by (t - lo) / (hi - lo) = C x - E. factor[a, c, start_p + j]
-    is the row in [A, -C, -E, C (one row per pair each), 0] of the coefficient of x^(1-c)
-    on B_{k+5-p+j+a,p-1} in B_{k+5-p+j,p}; ``starts`` are the levels' start_p.
-    """
-    pairs = [(p, r) for p in range(2, WIDTH) for r in range(p)]
-    size = len(pairs)
-    hi = np.array([DEGREE + 1 + r for p, r in pairs])
-    lo = np.array([DEGREE + 1 - p + r for p, r in pairs])
-    factor, starts = [], []
-    for p in range(2, WIDTH):
-        starts.append(len(factor))
-        for j in range(p + 1):
-            pick = np.full((2, 2), 4 * size)                  # the zero row: no such pair
-            if j:                                             # pair j - 1: C x - E
-                r = pairs.index((p, j - 1))
-                pick[0] = 3 * size + r, 2 * size + r
-            if j < p:                                         # pair j: A - C x
-                r = pairs.index((p, j))
-                pick[1] = size + r, r
-            factor.append(pick)
-    return hi, lo, np.stack(factor, axis=-1), starts
-
-
-_HI, _LO, _FACTOR, _LEVEL_START = _recursion_tables()
-
-
-def _recursion_factors(breaks):
-    """Return the linear factors of the Cox-de Boor levels 2 .. 5 in x on every segment."""
-    b = np.fromiter(breaks, float, len(breaks))
-    n = b.size - 1
-    # The clamped knots t_0 .. t_{N+10}; near[s, k] = t_{k+s} - b_k for s = 0 .. 11, so that
-    # on segment k, t = b_k + h_k x with t_{k+5} = b_k and t_{k+6} = b_k + h_k.
-    t = np.empty(n + 2 * DEGREE + 1)
-    t[:DEGREE], t[DEGREE:n + DEGREE + 1], t[n + DEGREE + 1:] = b[0], b, b[-1]
-    near = np.ndarray((2 * WIDTH, n), float, t, 0, (t.itemsize, t.itemsize)) - b[:-1]
-    # Per pair: (t_hi - t) / den = A - C x and (t - t_lo) / den = C x - E, den = t_hi - t_lo.
-    den = near[_HI] - near[_LO]
-    pair = np.empty((4 * _HI.size + 1, n))
-    rows = pair[:-1].reshape(4, _HI.size, n)
-    np.divide(near[_HI], den, out=rows[0])
-    np.divide(near[DEGREE + 1], den, out=rows[3])
-    np.negative(rows[3], out=rows[1])
-    np.divide(near[_LO], den, out=rows[2])
-    np.negative(rows[2], out=rows[2])
-    pair[-1] = 0.0
-    return pair[_FACTOR]                                      # (2, 2, sum of p + 1, N)
-
-
 @functools.lru_cache(maxsize=64)
 def segment_polynomials(breaks):
-    """Return the power-basis coefficients of B_{k+a} on segment k: (N, 6 basis, 6 powers)."""
-    factor = _recursion_factors(breaks)
-    n = factor.shape[-1]
-    # buf[1 + j, 1 + m, k]: x^m in B_{k+5-p+j,p} on segment k; row and column 0 stay 0.
-    buf = np.zeros((WIDTH + 1, WIDTH + 1, n))
-    s0, s1, s2 = buf.strides
-    # shifted[a, c, j, m] = buf[j + a, m + c]: x^m of x^(1-c) B_{k+5-p+j+a,p-1}.
-    shifted = np.ndarray((2, 2, WIDTH, WIDTH, n), float, buf, 0, (s0, s1, s0, s1, s2))
-    buf[1, 1], buf[1, 2], buf[2, 2] = 1.0, -1.0, 1.0           # level 1: 1 - x and x
-    out = np.empty((n, WIDTH, WIDTH))                          # (k, basis, power)
-    for p, start in zip(range(2, WIDTH), _LEVEL_START):
-        # Cox-de Boor: B_{i,p} = (t - t_i) / (t_{i+p} - t_i) B_{i,p-1}
-        #                        + (t_{i+p+1} - t) / (t_{i+p+1} - t_{i+1}) B_{i+1,p-1}.
-        last = p == DEGREE                                     # straight into out
-        level = np.einsum('acjmn,acjn->jmn', shifted[:, :, :p + 1, :p + 1],
-                          factor[:, :, start:start + p + 1],
-                          out=out.transpose(1, 2, 0) if last else None)
-        if not last:
-            buf[1:p + 2, 1:p + 2] = level
+    """
+    Return the power-basis coefficients of B_{k+a} on segment k: (N, 6 basis, 6 powers).
+
+    By the Cox-de Boor recursion on the clamped knots, compiled (_spline_kernel.c):
+    a refined knot vector is new in every plan.
+    """
+    out = np.empty((len(breaks) - 1, WIDTH, WIDTH))
+    _spline_kernel.polynomials(np.fromiter(breaks, float, len(breaks)), out)
     out.setflags(write=False)
     return out
 

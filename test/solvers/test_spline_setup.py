@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from rehab_traj_planner.solvers import _spline_kernel
 from rehab_traj_planner.solvers.limits import _polygon_rows, ROW_WIDTH
 from rehab_traj_planner.solvers.spline import (DEGREE, greville, interpolate, knots,
                                                segment_polynomials, split, uniform,
@@ -66,6 +67,17 @@ def test_segment_polynomials_are_the_clamped_quintic_b_splines(breaks):
         outside = np.ones(scaled.shape, dtype=bool)
         np.put_along_axis(outside, window, False, axis=1)
         assert np.all(scaled[outside] == 0.0)
+
+
+def test_the_compiled_recursion_refuses_bad_breaks_and_buffers():
+    """Breaks that do not increase, or an output of the wrong size, raise ValueError."""
+    good = np.array(uniform(3))
+    for breaks, out in ((good, np.empty((3, WIDTH, WIDTH + 1))),
+                        (good[:1], np.empty((0, WIDTH, WIDTH))),
+                        (np.array([0.0, 0.5, 0.5, 1.0]), np.empty((3, WIDTH, WIDTH))),
+                        (np.array([0.0, np.nan, 1.0]), np.empty((2, WIDTH, WIDTH)))):
+        with pytest.raises(ValueError):
+            _spline_kernel.polynomials(breaks, out)
 
 
 @pytest.mark.parametrize('duration', [1.0, 2.7])
