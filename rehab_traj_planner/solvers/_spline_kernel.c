@@ -6,9 +6,13 @@
  * On segment k, t = b_k + h_k x, and B_{k+a}(x) = sum_m out[k][a][m] x^m, a = 0 .. 5, by
  * the Cox-de Boor recursion: B_{i,p} = (t - t_i) / (t_{i+p} - t_i) B_{i,p-1}
  * + (t_{i+p+1} - t) / (t_{i+p+1} - t_{i+1}) B_{i+1,p-1}.
+ *
+ * And knot insertion (Boehm): the control points of the same spline on a refined knot
+ * vector, the warm start of each refinement.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <string.h>
 
 #define DEGREE 5
 #define WIDTH 6
@@ -95,17 +99,105 @@ done:
     return result;
 }
 
+/*
+ * Boehm's knot insertion of each new break u, t_k <= u < t_{k+1} (degree 5): Q_i = P_i for
+ * i <= k - 5, (1 - a_i) P_{i-1} + a_i P_i with a_i = (u - t_i) / (t_{i+5} - t_i) for
+ * k - 4 <= i <= k, P_{i-1} after. t and p grow in place (room for the final sizes).
+ */
+static void
+insert_knot(double *t, Py_ssize_t *knots, double *p, Py_ssize_t *count, Py_ssize_t dim,
+            double u)
+{
+    Py_ssize_t k = DEGREE;
+    while (k + 1 < *knots - DEGREE - 1 && t[k + 1] <= u)
+        k++;
+    memmove(p + (k + 1) * dim, p + k * dim, (size_t)((*count - k) * dim) * sizeof(double));
+    for (Py_ssize_t i = k; i >= k - DEGREE + 1; i--) {
+        const double a = (u - t[i]) / (t[i + DEGREE] - t[i]);
+        for (Py_ssize_t d = 0; d < dim; d++)
+            p[i * dim + d] = (1.0 - a) * p[(i - 1) * dim + d] + a * p[i * dim + d];
+    }
+    memmove(t + k + 2, t + k + 1, (size_t)(*knots - k - 1) * sizeof(double));
+    t[k + 1] = u;
+    (*knots)++;
+    (*count)++;
+}
+
+static PyObject *
+refine(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer coarse, fine, points, out;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &coarse, &fine, &points, &out))
+        return NULL;
+    PyObject *result = NULL;
+    double *t = NULL;
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double);
+    const Py_ssize_t n = coarse.len / dsz - 1, m = fine.len / dsz - 1;
+    const Py_ssize_t dim = n >= 1 ? points.len / dsz / (n + DEGREE) : 0;
+    if (n < 1 || m < n || dim < 1 || points.len != (n + DEGREE) * dim * dsz
+        || out.len != (m + DEGREE) * dim * dsz) {
+        PyErr_SetString(PyExc_ValueError, "refine: coarse (N + 1), fine (M + 1 >= N + 1) "
+                        "breaks, points (N + 5, d), out (M + 5, d)");
+        goto done;
+    }
+    const double *b = coarse.buf, *f = fine.buf;
+    /* every coarse break is a fine one, both increasing, with the same ends */
+    Py_ssize_t j = 0;
+    for (Py_ssize_t i = 0; i <= m; i++) {
+        if ((i > 0 && !(f[i] > f[i - 1])) || (j <= n && f[i] > b[j]))
+            break;
+        if (j <= n && f[i] == b[j])
+            j++;
+    }
+    if (j != n + 1 || f[m] != b[n]) {
+        PyErr_SetString(PyExc_ValueError, "refine: the fine breaks must increase and "
+                        "contain every coarse break");
+        goto done;
+    }
+    t = PyMem_Malloc((size_t)(m + 2 * DEGREE + 1) * sizeof(double));
+    if (t == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_ssize_t knots = n + 2 * DEGREE + 1, count = n + DEGREE;
+    for (Py_ssize_t i = 0; i < knots; i++) {
+        Py_ssize_t at = i - DEGREE;
+        t[i] = b[at < 0 ? 0 : (at > n ? n : at)];
+    }
+    double *p = out.buf;
+    memcpy(p, points.buf, (size_t)points.len);
+    j = 0;
+    for (Py_ssize_t i = 1; i < m; i++) {
+        while (b[j] < f[i])
+            j++;
+        if (b[j] != f[i])
+            insert_knot(t, &knots, p, &count, dim, f[i]);
+    }
+    result = Py_NewRef(Py_None);
+done:
+    PyMem_Free(t);
+    PyBuffer_Release(&coarse);
+    PyBuffer_Release(&fine);
+    PyBuffer_Release(&points);
+    PyBuffer_Release(&out);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"polynomials", polynomials, METH_VARARGS,
      "polynomials(breaks, out): out[k][a][m], the x^m coefficient of B_{k+a} on segment k\n"
      "(t = b_k + h_k x) of the clamped quintic B-spline on the increasing breaks."},
+    {"refine", refine, METH_VARARGS,
+     "refine(coarse, fine, points, out): out, the control points (M + 5, d) on the fine\n"
+     "breaks of the spline with points (N + 5, d) on the coarse ones, by knot insertion;\n"
+     "the fine breaks must contain the coarse ones."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     .m_base = PyModuleDef_HEAD_INIT,
     .m_name = "_spline_kernel",
-    .m_doc = "Compiled Cox-de Boor recursion of solvers.spline: the segments' polynomials.",
+    .m_doc = "Compiled Cox-de Boor recursion and knot insertion of solvers.spline.",
     .m_size = -1,
     .m_methods = methods,
 };

@@ -20,8 +20,8 @@ from rehab_traj_planner.solvers.interior import DeadlineReached, Solver
 from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, LinearLimits
 from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
     minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
-from rehab_traj_planner.solvers.spline import BAND, greville, interpolate, QuinticPath, \
-    refinement, split, uniform, WIDTH
+from rehab_traj_planner.solvers.spline import BAND, greville, inserted, interpolate, \
+    QuinticPath, refinement, split, uniform, WIDTH
 from rehab_traj_planner.solvers.torque_cost import TorqueCost
 
 SEGMENT_TIME = 0.05       # s between knots
@@ -375,9 +375,13 @@ def _warm_start(attempt, evaluate):
     """Return the control points of a motion on this attempt's knots, strictly inside."""
     path = attempt.path
     q = evaluate(greville(path.breaks, path.tf))[0]
-    # Interpolation on other knots may cross a bound the motion touches: clip first.
-    return _carried_over(attempt, _off_the_faces(
-        path, path.free_of(interpolate(path.breaks, path.tf, q)), 0.0))
+    return _placed(attempt, interpolate(path.breaks, path.tf, q))
+
+
+def _placed(attempt, p):
+    """Return the free points of all control points p made for these knots, strictly inside."""
+    # Points made from other knots may cross a bound the motion touches: clip first.
+    return _carried_over(attempt, _off_the_faces(attempt.path, attempt.path.free_of(p), 0.0))
 
 
 def _strays(attempt, x):
@@ -398,7 +402,8 @@ def _refine(attempt, x, solver, first, strays_only=False):
     Where a muscle crosses l0 the optimum's third derivative jumps, and where a
     limit starts or stops binding the path's smoothness drops too; a C4 spline
     with uniform knots resolves these only at about h^2. The current spline is
-    exactly representable on the new knots (a warm start). Crossings count on
+    exactly representable on the new knots: knot insertion gives the warm
+    start. Crossings count on
     the ``first`` pass only. Segments where the hand leaves the corridor
     between its check times are cut on every pass (only they with
     ``strays_only``), however fine they are already.
@@ -425,7 +430,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     if not around:
         return attempt, x, solver.last[0], True, 'converged'
     refined = _Attempt(path.problem, split(path.breaks, around, LOCAL_SPLIT))
-    start = _warm_start(refined, lambda t: path.evaluate(p, t, 1))
+    start = _placed(refined, inserted(path.breaks, refined.path.breaks, p))
     solver.cost, solver.limits, solver.mu_start = refined.cost, refined.limits, WARM_MU
     solver.project = _projection(refined)
     x, value, ok, message = solver.solve(start)

@@ -248,6 +248,21 @@ def greville(breaks, duration=1.0):
     return total / DEGREE
 
 
+def inserted(coarse, fine, p):
+    """
+    Return the control points on the ``fine`` breaks of the spline with ``p`` on ``coarse``.
+
+    Knot insertion (Boehm, compiled in _spline_kernel.c): the same spline to round-off,
+    each new point a convex combination of the old ones. ``fine`` must contain every
+    break of ``coarse`` (as split() makes it).
+    """
+    p = np.ascontiguousarray(p, dtype=float)
+    out = np.empty((len(fine) - 1 + DEGREE,) + p.shape[1:])
+    _spline_kernel.refine(np.fromiter(coarse, float, len(coarse)),
+                          np.fromiter(fine, float, len(fine)), p, out)
+    return out
+
+
 @functools.lru_cache(maxsize=32)
 def refinement(breaks, parts):
     """

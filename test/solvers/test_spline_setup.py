@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from rehab_traj_planner.solvers import _spline_kernel
 from rehab_traj_planner.solvers.limits import _polygon_rows, ROW_WIDTH
-from rehab_traj_planner.solvers.spline import (DEGREE, greville, interpolate, knots,
+from rehab_traj_planner.solvers.spline import (DEGREE, greville, inserted, interpolate, knots,
                                                segment_polynomials, split, uniform,
                                                velocity_scale, WIDTH)
 from scipy.interpolate import BSpline
@@ -117,6 +117,36 @@ def test_interpolation_reproduces_a_spline_on_coarser_nested_knots():
         points = interpolate(fine, 2.0, spline(greville(fine, 2.0)))
         np.testing.assert_allclose(BSpline(knots(fine, 2.0), points, DEGREE)(t), spline(t),
                                    rtol=0.0, atol=1e-12 * np.abs(p).max())
+
+
+@pytest.mark.parametrize('breaks', BREAKS, ids=lambda b: f'{len(b) - 1}')
+def test_knot_insertion_keeps_the_spline_and_its_hull(breaks):
+    """On refined breaks the inserted points give scipy's same spline, inside the old hull."""
+    rng = np.random.default_rng(len(breaks) + 1)
+    cut = set(rng.choice(len(breaks) - 1, size=max(1, (len(breaks) - 1) // 3), replace=False))
+    fine = split(split(breaks, cut, 4), {0, len(breaks) - 1}, 3)
+    p = rng.normal(size=(len(breaks) - 1 + DEGREE, 2))
+    points = inserted(breaks, fine, p)
+    assert points.shape == (len(fine) - 1 + DEGREE, 2)
+    t = np.concatenate((np.asarray(fine), rng.random(500)))
+    np.testing.assert_allclose(BSpline(knots(fine), points, DEGREE)(t),
+                               BSpline(knots(breaks), p, DEGREE)(t),
+                               rtol=0.0, atol=1e-13 * np.abs(p).max())
+    # Convex combinations of the old points: the same ends, within their extremes.
+    np.testing.assert_array_equal(points[[0, -1]], p[[0, -1]])
+    assert np.all(points >= p.min(axis=0) - 1e-15) and np.all(points <= p.max(axis=0) + 1e-15)
+    np.testing.assert_array_equal(inserted(breaks, breaks, p), p)
+
+
+def test_knot_insertion_refuses_breaks_that_do_not_nest():
+    """Fine breaks missing a coarse one, not increasing, or wrong sizes raise ValueError."""
+    coarse, p = uniform(4), np.zeros((4 + DEGREE, 2))
+    for fine in (uniform(5), split(uniform(2), {0}, 4), (0.0, 0.5, 0.25, 0.75, 1.0),
+                 (0.0, 0.25, 0.5, 0.75, 0.9, 0.8, 1.0), uniform(4)[:-1] + (2.0,)):
+        with pytest.raises(ValueError):
+            inserted(coarse, fine, p)
+    with pytest.raises(ValueError):
+        inserted(coarse, split(coarse, {1}, 2), p[1:])
 
 
 def reference_rows(matrix, fixed):
