@@ -71,7 +71,7 @@ torque(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e, do
     for (int k = 0; k < mus->count; k++) {
         const double *j = mus->lever[k];
         const double stretch = j[0] * z[0] + j[1] * z[1] + mus->offset[k] - mus->l0[k];
-        const double growth = exp(mus->rate[k] * (stretch > 0.0 ? stretch : 0.0));
+        const double growth = stretch > 0.0 ? exp(mus->rate[k] * stretch) : 1.0;   /* exp(0) */
         const double force = mus->gain[k] * (growth - 1.0);
         tau[0] += force * j[0];
         tau[1] += force * j[1];

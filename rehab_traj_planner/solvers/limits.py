@@ -105,10 +105,11 @@ def _linear_rows(count, fixed, finite):
     Return the structure of the linear rows of a path of ``count`` control points.
 
     ``finite`` flags (joint, position or velocity, upper or lower) in that order.
-    The coefficients and end weights are those of _polygon_rows, with the row's
-    sign on the coefficients; ``point`` is the j of each row's s_j (velocity
-    rows). The box rows are the simple bounds +-x_i <= b: ``simple``, with
-    their variable and sign.
+    The coefficients are those of _polygon_rows with the row's sign; ``bound``
+    indexes each row's bound in that order. Velocity rows (``speed``) are to be
+    scaled by s_j of their point j; the rows with fixed points (``ends``) carry
+    their weights and joint. The box rows are the simple bounds +-x_i <= b:
+    ``simple``, with their variable and sign.
     """
     polygons = _polygon_rows(count, fixed)
     meta = [(j, kind, side) for j in range(2) for kind in range(2) for side in range(2)
@@ -123,13 +124,17 @@ def _linear_rows(count, fixed, finite):
                               + [np.zeros((0,) + first.shape[1:], first.dtype)])
     cols = stacked(0, lambda cols, j: 2 * cols + j)      # interleaved: column 2 i + j
     coefs = stacked(1) * sign[:, None]
-    point = stacked(3)
+    ends, point = stacked(2), stacked(3)
     nonzero = coefs != 0.0
     pick = np.argmax(nonzero, axis=1)
     index = np.arange(cols.shape[0])
+    speed = np.flatnonzero(kind == 1)
+    with_ends = np.flatnonzero(np.any(ends != 0.0, axis=1))
     return types.SimpleNamespace(
-        cols=cols, coefs=coefs, ends=stacked(2), point=point,
-        joint=joint, velocity=kind == 1, side=side, sign=sign,
+        cols=cols, coefs=coefs, sign=sign, bound=4 * joint + 2 * kind + side,
+        speed=speed, speed_point=point[speed],
+        ends=with_ends, end_weights=ends[with_ends], end_joint=joint[with_ends],
+        end_point=point[with_ends],
         # The segment starting at the row's point j, within the free points' windows.
         segment=np.clip(np.clip(point, fixed, count - fixed - WIDTH), 0, count - WIDTH),
         simple=(kind == 0) & (nonzero.sum(axis=1) == 1),
@@ -160,13 +165,17 @@ class LinearLimits(_Rows):
         self.simple, self.simple_var, self.simple_sign = rows.simple, rows.simple_var, \
             rows.simple_sign
         # Velocity rows: s_j of these knots, for a unit duration, then by 1 / duration.
-        knot_scale = np.where(rows.velocity, velocity_scale(path.breaks, 1.0)[rows.point], 1.0)
-        scale = np.where(rows.velocity, 1.0 / problem.duration, 1.0)
-        self.coefs = rows.coefs * (knot_scale * scale)[:, None]
-        ends = np.stack((problem.start, problem.goal), axis=1)[rows.joint]      # (R, 2)
-        self.bounds = rows.sign * (bound[rows.joint, rows.velocity.astype(int), rows.side]
-                                   - scale * np.sum(rows.ends * knot_scale[:, None] * ends,
-                                                    axis=1))
+        knot_scale = velocity_scale(path.breaks, 1.0)
+        scale = 1.0 / problem.duration
+        factor = np.ones(len(rows.cols))
+        factor[rows.speed] = knot_scale[rows.speed_point] * scale
+        self.coefs = rows.coefs * factor[:, None]
+        bounds = bound.ravel()[rows.bound]
+        # Rows with a fixed start or goal point: its term moves to the bound.
+        ends = np.stack((problem.start, problem.goal), axis=1)[rows.end_joint]      # (E, 2)
+        bounds[rows.ends] -= scale * np.sum(
+            rows.end_weights * knot_scale[rows.end_point][:, None] * ends, axis=1)
+        self.bounds = rows.sign * bounds
 
     def slack(self, x):
         """Return b - G x."""
