@@ -21,7 +21,7 @@ from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, Linea
 from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
     minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
 from rehab_traj_planner.solvers.spline import BAND, greville, inserted, interpolate, \
-    QuinticPath, refinement, split, uniform, WIDTH
+    QuinticPath, split, uniform, WIDTH
 from rehab_traj_planner.solvers.torque_cost import TorqueCost
 
 SEGMENT_TIME = 0.05       # s between knots
@@ -493,8 +493,9 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadlin
             solver.iterations, solver.history = trial.iterations, trial.history
             if best is not None:
                 p = coarse.path.full(best[0])
-                if ratio > 1:
-                    p = refinement(coarse.path.breaks, ratio) @ p
+                if ratio > 1:     # the same spline with each segment cut in ratio
+                    cut = split(coarse.path.breaks, range(coarse.path.segments), ratio)
+                    p = inserted(coarse.path.breaks, cut, p)
                 # Not a warm barrier: the coarse optimum can be far from the fine one.
                 start = _carried_over(fine, fine.path.free_of(p))
         # Solves that only find where to refine stop at a looser tolerance.

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.polynomial import legendre
 from rehab_traj_planner.solvers import _spline_kernel
-from scipy.interpolate import BSpline, PPoly
+from scipy.interpolate import PPoly
 from scipy.linalg import get_lapack_funcs, LinAlgError
 
 DEGREE = 5
@@ -260,23 +260,6 @@ def inserted(coarse, fine, p):
     out = np.empty((len(fine) - 1 + DEGREE,) + p.shape[1:])
     _spline_kernel.refine(np.fromiter(coarse, float, len(coarse)),
                           np.fromiter(fine, float, len(fine)), p, out)
-    return out
-
-
-@functools.lru_cache(maxsize=32)
-def refinement(breaks, parts):
-    """
-    Return A with the control points of the same spline, each segment cut in ``parts``, = A P.
-
-    Knot insertion: the finer control polygon is a convex combination of the
-    coarse one and lies closer to the curve (O(h^2)), so bounds on it are
-    exact sufficient conditions that are parts^2 times less conservative.
-    """
-    fine = split(breaks, range(len(breaks) - 1), parts)
-    x = np.clip(greville(fine), 0.0, 1.0)
-    out = interpolate(fine, 1.0, BSpline.design_matrix(x, knots(breaks), DEGREE).toarray())
-    out[np.abs(out) < 1e-13] = 0.0
-    out.setflags(write=False)
     return out
 
 
