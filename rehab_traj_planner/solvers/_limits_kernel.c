@@ -322,6 +322,112 @@ done:
     return result;
 }
 
+/*
+ * linear_rows(count, fixed, finite, cols, coefs, bound, point, segment, simple,
+ * simple_var, simple_sign, speed, speed_point, ends, end_weights, end_joint, end_point):
+ * the structure of solvers.limits' linear rows (see _linear_rows there), into buffers
+ * sized by it. Blocks (joint j, kind: position or velocity, side: upper or lower) in that
+ * order, those flagged in finite (8 bytes). A block's row r, point i = fixed - kind + r,
+ * holds P_i (position) or P_{i+1} - P_i (velocity), on ROW_WIDTH = 2 consecutive free
+ * columns from its first, shifted left at the end; entries on fixed points are its end
+ * weights (start, goal) instead.
+ */
+static PyObject *
+linear_rows(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_ssize_t count, fixed;
+    Py_buffer b[15];
+    if (!PyArg_ParseTuple(args, "nny*w*w*w*w*w*w*w*w*w*w*w*w*w*w*", &count, &fixed, &b[0],
+                          &b[1], &b[2], &b[3], &b[4], &b[5], &b[6], &b[7], &b[8], &b[9],
+                          &b[10], &b[11], &b[12], &b[13], &b[14]))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t free = count - 2 * fixed, i8 = (Py_ssize_t)sizeof(long long);
+    const Py_ssize_t d8 = (Py_ssize_t)sizeof(double);
+    const unsigned char *finite = b[0].buf;
+    Py_ssize_t rows = 0, speeds = 0, ends = 0;
+    if (b[0].len == 8 && free >= 0 && fixed >= 1)
+        for (int k = 0; k < 8; k++)
+            if (finite[k] && free > 0) {
+                const int kind = (k >> 1) & 1;
+                rows += free + kind;
+                speeds += kind ? free + 1 : 0;
+                ends += kind ? 2 : 0;
+            }
+    if (b[0].len != 8 || free < 0 || fixed < 1 || b[1].len != 2 * rows * i8
+        || b[2].len != 2 * rows * d8 || b[3].len != rows * i8 || b[4].len != rows * i8
+        || b[5].len != rows * i8 || b[6].len != rows || b[7].len != rows * i8
+        || b[8].len != rows * d8 || b[9].len != speeds * i8 || b[10].len != speeds * i8
+        || b[11].len != ends * i8 || b[12].len != 2 * ends * d8 || b[13].len != ends * i8
+        || b[14].len != ends * i8) {
+        PyErr_SetString(PyExc_ValueError, "linear_rows: inconsistent sizes");
+        goto done;
+    }
+    long long *cols = b[1].buf, *bound = b[3].buf, *point = b[4].buf, *segment = b[5].buf;
+    long long *simple_var = b[7].buf, *speed = b[9].buf, *speed_point = b[10].buf;
+    long long *end_row = b[11].buf, *end_joint = b[13].buf, *end_point = b[14].buf;
+    double *coefs = b[2].buf, *simple_sign = b[8].buf, *end_weights = b[12].buf;
+    unsigned char *simple = b[6].buf;
+    Py_ssize_t at = 0, sp = 0, en = 0;
+    for (int k = 0; k < 8 && free > 0; k++) {
+        if (!finite[k])
+            continue;
+        const int j = k >> 2, kind = (k >> 1) & 1, side = k & 1, width = kind + 1;
+        const double sign = 1.0 - 2.0 * side, value[2] = {kind ? -1.0 : 1.0, 1.0};
+        for (Py_ssize_t r = 0; r < free + width - 1; r++, at++) {
+            Py_ssize_t first = r - (width - 1) > 0 ? r - (width - 1) : 0;
+            first = first < (free - 2 > 0 ? free - 2 : 0) ? first : (free - 2 > 0 ? free - 2 : 0);
+            double coef[2] = {0.0, 0.0}, weight[2] = {0.0, 0.0};
+            for (int o = 0; o < width; o++) {
+                const Py_ssize_t shift = width - 1 - o;
+                if (r < shift)
+                    weight[0] += value[o];
+                else if (r >= shift + free)
+                    weight[1] += value[o];
+                else
+                    coef[r - shift - first] = value[o];
+            }
+            int pick = -1, nonzero = 0;
+            for (int c = 0; c < 2; c++) {
+                const Py_ssize_t col = first + c < free - 1 ? first + c : free - 1;
+                cols[2 * at + c] = 2 * col + j;
+                coefs[2 * at + c] = coef[c] * sign;
+                if (coefs[2 * at + c] != 0.0) {
+                    nonzero++;
+                    pick = pick < 0 ? c : pick;
+                }
+            }
+            pick = pick < 0 ? 0 : pick;
+            const Py_ssize_t i = fixed - width + 1 + r;
+            Py_ssize_t seg = i > fixed ? i : fixed;
+            seg = seg < count - fixed - WIDTH ? seg : count - fixed - WIDTH;
+            seg = seg > 0 ? seg : 0;
+            bound[at] = 4 * j + 2 * kind + side;
+            point[at] = i;
+            segment[at] = seg < count - WIDTH ? seg : count - WIDTH;
+            simple[at] = kind == 0 && nonzero == 1;
+            simple_var[at] = cols[2 * at + pick];
+            simple_sign[at] = coefs[2 * at + pick];
+            if (kind) {
+                speed[sp] = at;
+                speed_point[sp++] = i;
+            }
+            if (weight[0] != 0.0 || weight[1] != 0.0) {
+                end_row[en] = at;
+                end_weights[2 * en] = weight[0];
+                end_weights[2 * en + 1] = weight[1];
+                end_joint[en] = j;
+                end_point[en++] = i;
+            }
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    for (int i = 0; i < 15; i++)
+        PyBuffer_Release(&b[i]);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"distances", distances, METH_VARARGS,
      "distances(line, p, seg, basis, fixed, size, d, coefs): the hand's distance from the\n"
@@ -335,6 +441,10 @@ static PyMethodDef methods[] = {
     {"slack_barrier", slack_barrier, METH_VARARGS,
      "slack_barrier(cols, coefs, bounds, x, s) -> sum log s: s = bounds - G x, and the log\n"
      "barrier (nan when some s <= 0)."},
+    {"linear_rows", linear_rows, METH_VARARGS,
+     "linear_rows(count, fixed, finite, cols, coefs, bound, point, segment, simple,\n"
+     "simple_var, simple_sign, speed, speed_point, ends, end_weights, end_joint,\n"
+     "end_point): the structure of the linear rows into buffers of its sizes."},
     {"rows", rows, METH_VARARGS,
      "rows(mode, cols, coefs, v, out): G x (mode 0), out += G^T y (1) or\n"
      "out += G^T diag(sigma) G in upper band storage (2)."},

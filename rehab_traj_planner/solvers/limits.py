@@ -13,10 +13,11 @@ import types
 import numpy as np
 from rehab_traj_planner.model.kinematics import hand_mirror, start_goal_line
 from rehab_traj_planner.solvers import _interior_kernel, _limits_kernel
-from rehab_traj_planner.solvers.spline import LOCAL, velocity_scale, WIDTH
+from rehab_traj_planner.solvers.spline import LOCAL, velocity_scale
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
-ROW_WIDTH = 2             # a linear row touches two neighbouring control points at most (V_j)
+ROW_WIDTH = 2             # a linear row touches two neighbouring control points at most (V_j;
+#                           _limits_kernel.linear_rows lays them out so)
 SPEED_MARGIN = 1e-9       # relative: the speed rows stay this far below the limit (round-off)
 _NO_GRADIENT = np.empty(0)
 _APPLY, _TRANSPOSE, _GRAM = 0, 1, 2   # the modes of _limits_kernel.rows
@@ -53,92 +54,43 @@ class _Rows:
         _limits_kernel.rows(_GRAM, self.cols, self.coefs, sigma, band)
 
 
-@functools.lru_cache(maxsize=64)
-def _polygon_rows(count, fixed):
-    """
-    Return the position and velocity control polygons as local rows, up to the knots.
-
-    For each: cols (R, 2) and coefs (R, 2) on one joint's free control points,
-    ends (R, 2), the weights of the fixed start and goal points, and point (R,),
-    the j of each row. Position rows are P_j itself; velocity rows are
-    V_j / s_j = P_{j+1} - P_j, to be scaled by s_j (velocity_scale) of the knots.
-    Rows of fixed points only are constant (rest, or the end postures) and dropped.
-    """
-    rows = []
-    for values in (np.ones((count, 1)), np.tile([-1.0, 1.0], (count, 1))):
-        cols, coefs, ends = _local_rows(count, fixed, values)
-        rows.append((cols, coefs, ends, fixed - values.shape[1] + 1 + np.arange(len(cols))))
-    return rows
-
-
-def _local_rows(count, fixed, values):
-    """
-    Return cols, coefs (R, 2) and ends (R, 2) of the rows j with values[j, o] on column j + o.
-
-    The values are nonzero; the rows kept are those with an entry on a free column.
-    """
-    width = values.shape[1]
-    free = count - 2 * fixed
-    # Rows j = fixed - width + 1 .. count - fixed - 1 (r = 0 ..) touch a free column.
-    size = free + width - 1 if free > 0 else 0
-    values = values[fixed - width + 1:fixed - width + 1 + size]
-    r = np.arange(size)
-    # ROW_WIDTH consecutive free columns from the row's first, shifted left at the end.
-    first = np.minimum(np.maximum(r - (width - 1), 0), max(free - ROW_WIDTH, 0))
-    cols = np.minimum(first[:, None] + np.arange(ROW_WIDTH), free - 1)
-    coefs = np.zeros((size, ROW_WIDTH))
-    ends = np.zeros((size, 2))
-    for o in range(width):
-        # Entry o is on free column r - shift for rows shift .. shift + free - 1, on the
-        # fixed start before and on the fixed goal after (summed in order of o).
-        shift = width - 1 - o
-        inside = r[shift:shift + free]
-        coefs[inside, inside - shift - first[inside]] = values[inside, o]
-        ends[:shift, 0] += values[:shift, o]
-        ends[shift + free:, 1] += values[shift + free:, o]
-    return cols, coefs, ends
-
-
 @functools.lru_cache(maxsize=64)    # about 140 bytes per row
 def _linear_rows(count, fixed, finite):
     """
     Return the structure of the linear rows of a path of ``count`` control points.
 
-    ``finite`` flags (joint, position or velocity, upper or lower) in that order.
-    The coefficients are those of _polygon_rows with the row's sign; ``bound``
-    indexes each row's bound in that order. Velocity rows (``speed``) are to be
-    scaled by s_j of their point j; the rows with fixed points (``ends``) carry
-    their weights and joint. The box rows are the simple bounds +-x_i <= b:
-    ``simple``, with their variable and sign.
+    Blocks of rows per (joint, position or velocity, upper or lower side), in that
+    order, those ``finite`` flags: position rows are P_j itself, velocity rows
+    V_j / s_j = P_{j+1} - P_j, on the free control points j (point), each on
+    ROW_WIDTH consecutive free columns (interleaved 2 i + joint, the row's sign
+    on its coefficients). The weights of fixed start and goal points on a row
+    are its end weights (``ends``: rows, ``end_weights``, joint and point).
+    ``bound`` indexes each row's bound in the order of ``finite``; ``speed``
+    lists the velocity rows, to be scaled by s_j of their point (velocity_scale).
+    The box rows are the simple bounds +-x_i <= b: ``simple``, with their
+    variable and sign. Made by _limits_kernel.linear_rows: every refined knot
+    vector has a new count.
     """
-    polygons = _polygon_rows(count, fixed)
-    meta = [(j, kind, side) for j in range(2) for kind in range(2) for side in range(2)
-            if finite[4 * j + 2 * kind + side]]
-    sizes = [len(polygons[kind][0]) for _, kind, _ in meta]
-    joint, kind, side = np.repeat(np.array(meta, dtype=int).reshape(-1, 3), sizes, axis=0).T
-    sign = 1.0 - 2.0 * side
-
-    def stacked(item, of_joint=lambda values, j: values):
-        first = polygons[0][item]
-        return np.concatenate([of_joint(polygons[k][item], j) for j, k, _ in meta]
-                              + [np.zeros((0,) + first.shape[1:], first.dtype)])
-    cols = stacked(0, lambda cols, j: 2 * cols + j)      # interleaved: column 2 i + j
-    coefs = stacked(1) * sign[:, None]
-    ends, point = stacked(2), stacked(3)
-    nonzero = coefs != 0.0
-    pick = np.argmax(nonzero, axis=1)
-    index = np.arange(cols.shape[0])
-    speed = np.flatnonzero(kind == 1)
-    with_ends = np.flatnonzero(np.any(ends != 0.0, axis=1))
-    return types.SimpleNamespace(
-        cols=cols, coefs=coefs, sign=sign, bound=4 * joint + 2 * kind + side,
-        speed=speed, speed_point=point[speed],
-        ends=with_ends, end_weights=ends[with_ends], end_joint=joint[with_ends],
-        end_point=point[with_ends],
-        # The segment starting at the row's point j, within the free points' windows.
-        segment=np.clip(np.clip(point, fixed, count - fixed - WIDTH), 0, count - WIDTH),
-        simple=(kind == 0) & (nonzero.sum(axis=1) == 1),
-        simple_var=cols[index, pick], simple_sign=coefs[index, pick])
+    free = count - 2 * fixed
+    blocks = [k for k in range(8) if finite[k]] if free > 0 else []
+    speed_blocks = sum((k >> 1) & 1 for k in blocks)
+    rows = sum(free + ((k >> 1) & 1) for k in blocks)
+    speeds, ends = speed_blocks * (free + 1), 2 * speed_blocks
+    index = np.int64
+    out = types.SimpleNamespace(
+        cols=np.empty((rows, ROW_WIDTH), index), coefs=np.empty((rows, ROW_WIDTH)),
+        bound=np.empty(rows, index), point=np.empty(rows, index),
+        segment=np.empty(rows, index), simple=np.empty(rows, bool),
+        simple_var=np.empty(rows, index), simple_sign=np.empty(rows),
+        speed=np.empty(speeds, index), speed_point=np.empty(speeds, index),
+        ends=np.empty(ends, index), end_weights=np.empty((ends, 2)),
+        end_joint=np.empty(ends, index), end_point=np.empty(ends, index))
+    _limits_kernel.linear_rows(count, fixed, bytes(bool(f) for f in finite), out.cols,
+                               out.coefs, out.bound, out.point, out.segment, out.simple,
+                               out.simple_var, out.simple_sign, out.speed, out.speed_point,
+                               out.ends, out.end_weights, out.end_joint, out.end_point)
+    out.sign = 1.0 - 2.0 * (out.bound & 1)
+    return out
 
 
 class LinearLimits(_Rows):

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from rehab_traj_planner.solvers import _spline_kernel
-from rehab_traj_planner.solvers.limits import _polygon_rows, ROW_WIDTH
+from rehab_traj_planner.solvers import _limits_kernel, _spline_kernel
+from rehab_traj_planner.solvers.limits import _linear_rows, ROW_WIDTH
 from rehab_traj_planner.solvers.spline import (DEGREE, greville, inserted, interpolate, knots,
                                                segment_polynomials, split, uniform,
                                                velocity_scale, WIDTH)
@@ -175,7 +175,7 @@ POLYGON_BREAKS = [uniform(1), uniform(2), uniform(3), uniform(7), uniform(16),
 
 @pytest.mark.parametrize('fixed', [2, 3])
 @pytest.mark.parametrize('breaks', POLYGON_BREAKS, ids=lambda b: f'{len(b) - 1}')
-def test_polygon_rows_are_the_rows_of_the_dense_polygon_matrices(breaks, fixed):
+def test_linear_rows_are_the_rows_of_the_dense_polygon_matrices(breaks, fixed):
     """P = I P and V_j = s_j (P_{j+1} - P_j), s_j = 5 / (t_{j+6} - t_{j+1}), row by row."""
     count = len(breaks) - 1 + DEGREE
     t = knots(breaks)
@@ -184,14 +184,60 @@ def test_polygon_rows_are_the_rows_of_the_dense_polygon_matrices(breaks, fixed):
     speed[j, j] = -DEGREE / (t[j + DEGREE + 1] - t[j + 1])
     speed[j, j + 1] = DEGREE / (t[j + DEGREE + 1] - t[j + 1])
     scale = velocity_scale(breaks, 1.0)
-    for (cols, coefs, ends, point), s_j, expected in zip(
-            _polygon_rows.__wrapped__(count, fixed), (np.ones(count), scale),
-            (reference_rows(np.eye(count), fixed), reference_rows(speed, fixed))):
-        # Up to the knots: the velocity rows times s_j of their point j.
-        got = (cols, coefs * s_j[point][:, None], ends * s_j[point][:, None])
-        for a, b in zip(got, expected):
+    expected = (reference_rows(np.eye(count), fixed), reference_rows(speed, fixed))
+    every = _linear_rows.__wrapped__(count, fixed, (True,) * 8)
+    ends = np.zeros((len(every.cols), 2))
+    ends[every.ends] = every.end_weights
+    start = 0
+    # Blocks (joint, position or velocity, upper or lower side) in that order.
+    for block in range(8):
+        joint, kind, side = block >> 2, (block >> 1) & 1, block & 1
+        cols, coefs, weights = expected[kind]
+        rows = slice(start, start + len(cols))
+        start += len(cols)
+        sign = 1.0 - 2.0 * side
+        s_j = scale[every.point[rows]][:, None] if kind else 1.0
+        got = ((every.cols[rows] - joint) // 2, sign * every.coefs[rows] * s_j,
+               ends[rows] * s_j)
+        for a, b in zip(got, (cols, coefs, weights)):
             assert a.dtype == b.dtype and a.shape == b.shape
             assert np.array_equal(a, b) and np.array_equal(np.signbit(a), np.signbit(b))
+        assert np.all(every.cols[rows] % 2 == joint) and np.all(every.bound[rows] == block)
+        assert np.all(every.sign[rows] == sign)
+        # Position rows bound one variable: P_j, the free point j - fixed.
+        assert np.all(every.simple[rows] == (kind == 0))
+        if kind == 0:
+            np.testing.assert_array_equal(every.simple_var[rows],
+                                          2 * (every.point[rows] - fixed) + joint)
+            assert np.all(every.simple_sign[rows] == sign)
+    assert start == len(every.cols)
+    # Each row's segment starts at its point j, clipped to the segments of free points.
+    inner = (every.point >= fixed) & (every.point <= count - fixed - WIDTH)
+    np.testing.assert_array_equal(every.segment[inner], every.point[inner])
+    assert np.all((every.segment >= 0) & (every.segment <= len(breaks) - 2))
+    np.testing.assert_array_equal(every.speed, np.flatnonzero((every.bound >> 1) & 1))
+    np.testing.assert_array_equal(every.speed_point, every.point[every.speed])
+    # Blocks that are not finite are left out, the others kept in order.
+    rng = np.random.default_rng(count + fixed)
+    for _ in range(4):
+        finite = tuple(bool(v) for v in rng.random(8) < 0.5)
+        some = _linear_rows.__wrapped__(count, fixed, finite)
+        keep = np.array([finite[b] for b in every.bound], dtype=bool)
+        for name in ('cols', 'coefs', 'bound', 'point', 'segment', 'simple', 'simple_var',
+                     'simple_sign'):
+            np.testing.assert_array_equal(getattr(some, name), getattr(every, name)[keep])
+
+
+def test_the_compiled_rows_refuse_inconsistent_buffers():
+    """Buffers not of the sizes the count and flags give raise ValueError."""
+    rows = _linear_rows.__wrapped__(12, 2, (True,) * 8)
+    buffers = [rows.cols, rows.coefs, rows.bound, rows.point, rows.segment, rows.simple,
+               rows.simple_var, rows.simple_sign, rows.speed, rows.speed_point, rows.ends,
+               rows.end_weights, rows.end_joint, rows.end_point]
+    for count, fixed, finite in ((13, 2, bytes(8 * [1])), (12, 2, bytes(7 * [1])),
+                                 (12, 0, bytes(8 * [1])), (3, 2, bytes(8 * [1]))):
+        with pytest.raises(ValueError):
+            _limits_kernel.linear_rows(count, fixed, finite, *buffers)
 
 
 @pytest.mark.parametrize('index', range(len(BREAKS)))
