@@ -156,7 +156,7 @@ class Solver:
             value, grad = terms[0], terms[1]
             self._tick(value)
             step = _direction(terms, None, -grad)
-            if step is None or not np.isfinite(value):
+            if step is None or not math.isfinite(value):
                 return x, value, False, 'no descent direction', None
             slope = float(grad @ step)
             if -slope <= self.tol * max(value, 1e-300) or self._kinked(slope, value, cut):
@@ -168,7 +168,7 @@ class Solver:
                 if not self.limits.strict(trial):
                     return x, value, False, '', (x, terms)
                 candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
-                if np.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
+                if math.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
                     break
                 alpha *= 0.5
                 if alpha < 1e-8:
@@ -206,19 +206,21 @@ class Solver:
         lam = mu / s
         # Without curved rows a long run of short steps is the per-variable clip jamming,
         # which re-centring does not undo; the corridor's curved edge needs re-centring.
-        jam_limit = JAM_LIMIT if not np.any(curved) else math.inf
+        bends = bool(np.any(curved))
+        jam_limit = JAM_LIMIT if not bends else math.inf
         cut, jammed = False, 0
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             if k:   # the first iterate was counted by Newton
                 self._tick(value)
-            lim.linearize(x)
+            if bends:
+                lim.linearize(x)
             # Primal-dual weights: a variable pressed on its bound (slack ~1e-10 after the
             # per-variable fraction to the boundary) leaves it as soon as lambda drops;
             # the primal mu / s^2 would pin it, doubling its slack per step at best.
             sigma, barrier_grad, sigma_band = lim.barrier_terms(grad, s, lam, mu, terms[2])
             step = _direction(terms, sigma_band, -barrier_grad)
-            if step is None or not np.isfinite(value):
+            if step is None or not math.isfinite(value):
                 return x, value, False, 'no descent direction'
             ds = -lim.direction(step)
             slope = float(barrier_grad @ step)
@@ -254,7 +256,7 @@ class Solver:
                     candidate = self.cost(trial, 2 if first else 0)
                     first = False
                     merit = candidate[0] - mu * barrier
-                    if np.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
+                    if math.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
                         break
                 alpha *= 0.5
                 if floor and alpha < 1e-4:
@@ -274,7 +276,7 @@ class Solver:
             if 0 < jammed < jam_limit:
                 # Short steps: the iterate left the central path; aim the barrier at a
                 # tenth of the mean complementarity again, which spreads the slacks.
-                mu = max(mu, 0.1 * float(np.mean(s * lam)))
+                mu = max(mu, 0.1 * (float(np.add.reduce(s * lam)) / m))     # the mean
             elif -slope <= 10.0 * m * mu:
                 mu = max(mu_final, min(0.2 * mu, (mu / scale) ** 1.5 * scale))
         return x, terms[0], False, 'iteration limit reached'

@@ -212,13 +212,13 @@ class Limits:
     def slack(self, x):
         return self._stacked([part.slack(x) for part in self.sets])
 
-    @property
+    @functools.cached_property
     def simple(self):
         """Return a bool per row: a simple bound +-x_i <= b."""
         return np.concatenate([getattr(part, 'simple', np.zeros(len(part), dtype=bool))
                                for part in self.sets]) if self.sets else np.zeros(0, dtype=bool)
 
-    @property
+    @functools.cached_property
     def curved(self):
         """Return a bool per row: nonlinear in x (its linearisation only predicts it)."""
         return np.concatenate([np.full(len(part), isinstance(part, CorridorLimits))
@@ -304,6 +304,8 @@ class Limits:
             part.linearize(x)
 
     def direction(self, dx):
+        if len(self.sets) == 1:
+            return self.sets[0].direction(dx)
         return self._stacked([part.direction(dx) for part in self.sets])
 
     def transpose(self, y):

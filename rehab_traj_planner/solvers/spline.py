@@ -115,6 +115,10 @@ class QuinticPath:
         self.fixed = 3 if zero_acceleration else 2
         self.coef = segment_polynomials(breaks)
         self._local = np.arange(WIDTH)
+        self._inner = slice(self.fixed, self.count - self.fixed)
+        self._ends = np.zeros((self.count, 2))      # full()'s template: the fixed points
+        self._ends[:self.fixed] = problem.start
+        self._ends[self.count - self.fixed:] = problem.goal
 
     @property
     def free(self):
@@ -123,10 +127,8 @@ class QuinticPath:
 
     def full(self, x):
         """Return all control points (N + 5, 2) from the free ones x (flat, interleaved)."""
-        p = np.empty((self.count, 2))
-        p[:self.fixed] = self.problem.start
-        p[self.count - self.fixed:] = self.problem.goal
-        p[self.fixed:self.count - self.fixed] = np.reshape(x, (-1, 2))
+        p = self._ends.copy()
+        p[self._inner] = np.reshape(x, (-1, 2))
         return p
 
     def free_of(self, p):
