@@ -340,7 +340,7 @@ typedef struct {
     int mode;
     Arm arm;
     Muscles mus;
-    Py_buffer bufs[8];
+    Py_buffer bufs[9];
     int held;               /* buffers to release */
 } Call;
 
@@ -365,11 +365,12 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Call call = {0};
     Py_buffer *b = call.bufs;
-    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*w*w*", &call.mode, &b[0], &b[1], &b[2], &b[3],
-                          &b[4], &b[5], &b[6], &b[7]))
+    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*y*w*w*", &call.mode, &b[0], &b[1], &b[2],
+                          &b[3], &b[4], &b[5], &b[8], &b[6], &b[7]))
         return NULL;
-    call.held = 8;
-    /* arm, muscles, p (N + 5, 2), coef (N, 6, 6), h (N), gauss (x then w), grad, hess */
+    call.held = 9;
+    /* arm, muscles, p (N + 5, 2), coef (N, 6, 6), h (N), gauss (x then w), table (the
+     * basis at the nodes of each segment, node_basis), grad, hess */
     PyObject *result = NULL;
     if (read_arm(&b[0], &call.arm) < 0 || read_muscles(&b[1], &call.mus) < 0)
         goto done;
@@ -379,13 +380,14 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
     if (call.mode < VALUE || call.mode > GAUSS_NEWTON || size != 2 * (segments + WIDTH - 1)
         || b[3].len != segments * WIDTH * WIDTH * dsz || nodes < 1
         || b[5].len != 2 * nodes * dsz
+        || b[8].len != segments * nodes * ORDERS * WIDTH * dsz
         || (call.mode != VALUE && (b[6].len != size * dsz
                                    || b[7].len != (BAND + 1) * size * dsz))) {
         PyErr_SetString(PyExc_ValueError, "accumulate: inconsistent sizes");
         goto done;
     }
     const double *p = b[2].buf, *coef = b[3].buf, *hs = b[4].buf, *xg = b[5].buf;
-    const double *wg = xg + nodes;
+    const double *wg = xg + nodes, *table = b[8].buf;
     double *grad = b[6].buf, *hess = b[7].buf;
     const int mode = call.mode;
     double cost = 0.0, xs[MAX_CROSSINGS + 2], bas[ORDERS][WIDTH];
@@ -402,9 +404,13 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
             if (width < 1e-12)
                 continue;
             for (int i = 0; i < nodes; i++) {
-                basis_at(c, h, lo + width * xg[i], bas);
-                cost += add_node(mode, &call.arm, &call.mus, (const double (*)[WIDTH])bas,
-                                 loc, width * h * wg[i], g_seg, h_seg);
+                const double (*at)[WIDTH] = (const double (*)[WIDTH])bas;
+                if (crossings == 0)      /* the nodes of the whole segment: tabulated */
+                    at = (const double (*)[WIDTH])(table + (s * nodes + i) * ORDERS * WIDTH);
+                else
+                    basis_at(c, h, lo + width * xg[i], bas);
+                cost += add_node(mode, &call.arm, &call.mus, at, loc, width * h * wg[i],
+                                 g_seg, h_seg);
             }
         }
         if (mode == VALUE)
@@ -425,6 +431,36 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
     result = PyFloat_FromDouble(cost);
 done:
     release(&call);
+    return result;
+}
+
+/* node_basis(coef, h, gauss, table): the basis of basis_at at every segment's nodes */
+static PyObject *
+node_basis(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer coef, hs, gauss, table;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &coef, &hs, &gauss, &table))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double), segments = hs.len / dsz;
+    const int nodes = (int)(gauss.len / (2 * dsz));
+    if (coef.len != segments * WIDTH * WIDTH * dsz || nodes < 1
+        || gauss.len != 2 * nodes * dsz
+        || table.len != segments * nodes * ORDERS * WIDTH * dsz) {
+        PyErr_SetString(PyExc_ValueError, "node_basis: inconsistent sizes");
+        goto done;
+    }
+    const double *c = coef.buf, *h = hs.buf, *xg = gauss.buf;
+    double (*out)[ORDERS][WIDTH] = table.buf;
+    for (Py_ssize_t s = 0; s < segments; s++)
+        for (int i = 0; i < nodes; i++)
+            basis_at(c + s * WIDTH * WIDTH, h[s], xg[i], out[s * nodes + i]);
+    result = Py_NewRef(Py_None);
+done:
+    PyBuffer_Release(&coef);
+    PyBuffer_Release(&hs);
+    PyBuffer_Release(&gauss);
+    PyBuffer_Release(&table);
     return result;
 }
 
@@ -470,9 +506,13 @@ done:
 
 static PyMethodDef methods[] = {
     {"accumulate", accumulate, METH_VARARGS,
-     "accumulate(mode, arm, muscles, p, coef, h, gauss, grad, hess) -> J\n\n"
+     "accumulate(mode, arm, muscles, p, coef, h, gauss, table, grad, hess) -> J\n\n"
      "Return J and add, for mode 1 (exact), its gradient and Hessian, for mode 2 the\n"
-     "Gauss-Newton Hessian, to grad and hess (upper band storage)."},
+     "Gauss-Newton Hessian, to grad and hess (upper band storage); table is\n"
+     "node_basis's."},
+    {"node_basis", node_basis, METH_VARARGS,
+     "node_basis(coef, h, gauss, table): the basis d^m B / dt^m (m < 3) at every\n"
+     "segment's Gauss nodes, (N, nodes, 3, 6), for accumulate."},
     {"crossings", crossings, METH_VARARGS,
      "crossings(muscles, p, coef, seg, x, muscle) -> count\n\n"
      "Write the l = l0 crossings, sorted in time, to seg, x and muscle (room for\n"

@@ -12,7 +12,7 @@ over the segments is compiled (_torque_kernel.c).
 import numpy as np
 from rehab_traj_planner.model.muscles import force_scales
 from rehab_traj_planner.solvers import _torque_kernel
-from rehab_traj_planner.solvers.spline import BAND, gauss
+from rehab_traj_planner.solvers.spline import BAND, gauss, WIDTH
 
 NODES = 5                 # Gauss nodes per segment (or per piece); 4 would err by 1e-6 in J
 VALUE, EXACT, GAUSS_NEWTON = 0, 1, 2   # what the compiled pass adds up
@@ -38,6 +38,9 @@ class _Nodes:
         self.muscles = muscles
         xg, wg = gauss(NODES)
         self.gauss = np.concatenate((xg, wg))
+        # The basis at each segment's nodes, for the segments no crossing splits.
+        self.table = np.empty((path.segments, NODES, 3, WIDTH))
+        _torque_kernel.node_basis(path.coef, path.h, self.gauss, self.table)
 
     def crossings(self, p):
         """Return (segment, local x, muscle) of every l = l0 crossing, sorted in time."""
@@ -62,8 +65,9 @@ class TorqueCost:
         """Return J and, by mode, its gradient and Hessian (bands) over all control points p."""
         grad = np.zeros(self.size) if mode != VALUE else _EMPTY
         hess = np.zeros((BAND + 1, self.size)) if mode != VALUE else _EMPTY
+        nodes = self.quadrature
         cost = _torque_kernel.accumulate(mode, self.arm, self.muscles, p, self.path.coef,
-                                         self.path.h, self.quadrature.gauss, grad, hess)
+                                         self.path.h, nodes.gauss, nodes.table, grad, hess)
         return cost, grad, hess
 
     def __call__(self, x, order=2):

@@ -9,7 +9,7 @@ from rehab_traj_planner.model.muscles import PAPER_F0, passive_force, PassiveMus
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.solvers import torque_cost
-from rehab_traj_planner.solvers._torque_kernel import accumulate, crossings
+from rehab_traj_planner.solvers._torque_kernel import accumulate, crossings, node_basis
 from rehab_traj_planner.solvers.fast import _Attempt
 from rehab_traj_planner.solvers.problem import ReachProblem
 from rehab_traj_planner.solvers.spline import gauss, uniform
@@ -157,16 +157,22 @@ def test_inconsistent_buffers_are_an_error_not_a_crash():
     p = np.zeros((cost.path.count, 2))
     grad, hess = np.zeros(p.size), np.zeros((12, p.size))
     coef, h, nodes = cost.path.coef, cost.path.h, cost.quadrature.gauss
+    table = cost.quadrature.table
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        accumulate(1, cost.arm, cost.muscles, p[1:], coef, h, nodes, grad, hess)
+        accumulate(1, cost.arm, cost.muscles, p[1:], coef, h, nodes, table, grad, hess)
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        accumulate(1, cost.arm, cost.muscles, p, coef, h, nodes, grad[1:], hess)
+        accumulate(1, cost.arm, cost.muscles, p, coef, h, nodes, table, grad[1:], hess)
     with pytest.raises(ValueError, match='inconsistent sizes'):
-        accumulate(1, cost.arm, cost.muscles, p, coef, h, nodes[1:], grad, hess)
+        accumulate(1, cost.arm, cost.muscles, p, coef, h, nodes[1:], table, grad, hess)
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        accumulate(1, cost.arm, cost.muscles, p, coef, h, nodes, table[1:], grad, hess)
+    with pytest.raises(ValueError, match='inconsistent sizes'):
+        node_basis(coef, h, nodes, np.empty((len(h), 4, 3, 6)))
     with pytest.raises(ValueError, match='arm'):
-        accumulate(1, cost.arm[:6], cost.muscles, p, coef, h, nodes, grad, hess)
+        accumulate(1, cost.arm[:6], cost.muscles, p, coef, h, nodes, table, grad, hess)
     with pytest.raises(ValueError, match='muscles'):
-        accumulate(1, cost.arm, cost.muscles.ravel()[:-1], p, coef, h, nodes, grad, hess)
+        accumulate(1, cost.arm, cost.muscles.ravel()[:-1], p, coef, h, nodes, table, grad,
+                   hess)
     out = np.empty(3, dtype=np.int64)
     with pytest.raises(ValueError, match='inconsistent sizes'):
         crossings(cost.muscles, p, coef, out, np.empty(3), out)
