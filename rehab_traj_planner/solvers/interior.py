@@ -151,7 +151,9 @@ class Solver:
             terms = known[2]       # a tighter solve from where a looser one stopped
         else:
             terms = self.cost(x)
-        cut = False
+        # The first trial of a step gets the exact terms unless the last step was cut
+        # (hopeful): a rejected trial's Hessian is wasted. J is the same either way.
+        cut, hopeful = False, True
         for _ in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             self._tick(value)
@@ -167,7 +169,7 @@ class Solver:
                 trial = x + alpha * step
                 if not self.limits.strict(trial):
                     return x, value, False, '', (x, terms)
-                candidate = self.cost(trial, 2 if alpha == 1.0 else 0)
+                candidate = self.cost(trial, 2 if alpha == 1.0 and hopeful else 0)
                 if math.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
                     break
                 alpha *= 0.5
@@ -176,6 +178,7 @@ class Solver:
                         return x, value, True, 'converged', None
                     return x, value, False, 'line search failed', None
             x, cut = trial, alpha < 1.0
+            hopeful = not cut
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined', None
@@ -208,7 +211,7 @@ class Solver:
         # which re-centring does not undo; the corridor's curved edge needs re-centring.
         bends = bool(np.any(curved))
         jam_limit = JAM_LIMIT if not bends else math.inf
-        cut, jammed = False, 0
+        cut, jammed, hopeful = False, 0, True
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             if k:   # the first iterate was counted by Newton
@@ -253,7 +256,7 @@ class Solver:
                     if projected is not None:
                         trial, (s_trial, barrier) = projected, lim.slack_barrier(projected)
                 if not math.isnan(barrier):
-                    candidate = self.cost(trial, 2 if first else 0)
+                    candidate = self.cost(trial, 2 if first and hopeful else 0)
                     first = False
                     merit = candidate[0] - mu * barrier
                     if math.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
@@ -269,6 +272,7 @@ class Solver:
                     return x, value, False, 'line search failed'
             lam = _dual_step(mu, s, lam, sigma, ds)
             x, s, log_s, cut = trial, s_trial, barrier, alpha < longest
+            hopeful = not cut
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined'
