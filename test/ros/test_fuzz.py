@@ -53,8 +53,9 @@ def assert_inside_envelope(plan, patient, start, goal):
         assert np.all(np.isfinite(a))
     assert np.all(plan.q >= patient.rom_lower) and np.all(plan.q <= patient.rom_upper)
     assert np.all(np.abs(plan.qd) <= patient.max_joint_velocity)
-    np.testing.assert_array_equal(plan.q[0], start)
-    np.testing.assert_array_equal(plan.q[-1], goal)
+    # A posture a hair outside the range (within the patient's slack) starts on its bound.
+    np.testing.assert_array_equal(plan.q[0], np.clip(start, patient.rom_lower, patient.rom_upper))
+    np.testing.assert_array_equal(plan.q[-1], np.clip(goal, patient.rom_lower, patient.rom_upper))
     assert np.all(plan.qd[[0, -1]] == 0.0)
 
 
