@@ -8,6 +8,8 @@ from rehab_traj_planner import plan_reach, PlanningError
 from rehab_traj_planner.model.dynamics import forward_dynamics, inverse_dynamics
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_from_parameters
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
+from rehab_traj_planner.paper.bench import sweep_cases
+from rehab_traj_planner.planning import reach_problem
 from rehab_traj_planner.solvers.fast import default_segments, solve_fast
 from rehab_traj_planner.solvers.problem import minimum_jerk_profile, ReachProblem
 from scipy.integrate import simpson, solve_ivp
@@ -194,6 +196,21 @@ def test_slow_tightness_reaches_converge_to_the_optimum(reach, scale):
     default, fine = solve_fast(slow), solve_fast(slow, segments=2 * default_segments(slow))
     assert default.converged and fine.converged
     assert default.cost == pytest.approx(fine.cost, rel=1e-5)
+
+
+@pytest.mark.parametrize('seed, case', [(10, 143), (10, 109), (10, 118)])
+def test_where_the_spline_strains_it_is_refined_to_its_double_resolution(seed, case):
+    # Sweep reaches of 0.4-4.2 s with muscles whose plans were 4.1e-5 to 1.5e-4 above
+    # the same problem solved at double resolution until the knots where q^(5) jumps
+    # were cut (_rough); within 1e-5 of the better of a warm and a cold finer solve.
+    _, patient, start, goal, duration = sweep_cases(seed, 150)[case]
+    problem = reach_problem(patient, start, goal, duration)
+    plan = solve_fast(problem)
+    segments = 2 * default_segments(problem)
+    finer = [solve_fast(problem, segments=segments, initial=plan),
+             solve_fast(problem, segments=segments)]
+    best = min(f.cost for f in finer if f.converged)
+    assert plan.converged and plan.cost == pytest.approx(best, rel=1e-5)
 
 
 def test_a_five_second_reach_is_as_accurate_as_a_paper_reach():
