@@ -431,7 +431,9 @@ def _refine(attempt, x, solver, first, strays_only=False):
         rough = _rough(path, p)
         rough = rough[coarse[rough]]
     around = set(seg.tolist()) | set(strays.tolist())
-    halved = sorted(set(rough.tolist()) - around) if not strays_only else []
+    # Only where the plan is re-solved anyway: a plan with no junction (the paper's
+    # reaches) keeps its one solve.
+    halved = sorted(set(rough.tolist()) - around) if around and not strays_only else []
     if not around and not halved:
         return attempt, x, solver.last[0], True, 'converged'
     breaks = split(path.breaks, around, LOCAL_SPLIT)
@@ -456,9 +458,10 @@ def _rough(path, p):
     q^(5) is constant on each segment of a quintic spline; where it jumps at a
     knot, h^4 |jump| estimates the velocity error of the spline near it (what a
     finer knot vector adds there). Segments beside knots where that exceeds
-    ROUGHNESS x the reach's mean joint speed are returned. Cut in two, they
-    bring plans over 1e-5 of their double resolution on sweep seeds 10, 11,
-    21, 33 and 40 from 68 of 577 to 22, for 11 % more segment-iterations.
+    ROUGHNESS x the reach's mean joint speed are returned. Cut in two where a
+    plan is refined anyway, they bring plans over 1e-5 of their double
+    resolution on sweep seeds 10, 11, 21, 33 and 40 from 68 of 577 to 27
+    (cut in every plan: 22, but the paper's reaches then take two solves).
     """
     c = path.polynomials(p, 1)[0]
     fifth = 120.0 * c[:, DEGREE, :] / path.h[:, None] ** DEGREE     # rad/s^5, per segment
