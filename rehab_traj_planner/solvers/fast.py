@@ -413,7 +413,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     path = attempt.path
     p = path.full(x)
     strays = _strays(attempt, x)
-    seg = np.empty(0, dtype=int)
+    seg = rough = np.empty(0, dtype=int)
     if not strays_only:
         binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
         junction = binding != np.roll(binding, 1)
@@ -433,7 +433,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     around = set(seg.tolist()) | set(strays.tolist())
     # Only where the plan is re-solved anyway: a plan with no junction (the paper's
     # reaches) keeps its one solve.
-    halved = sorted(set(rough.tolist()) - around) if around and not strays_only else []
+    halved = sorted(set(rough.tolist()) - around) if around else []
     if not around and not halved:
         return attempt, x, solver.last[0], True, 'converged'
     breaks = split(path.breaks, around, LOCAL_SPLIT)
