@@ -140,10 +140,6 @@ class QuinticPath:
         h = np.repeat(self.h, len(x))[:, None]
         return [b * h ** -m for m, b in enumerate(unit_basis(self.breaks, x, orders))]
 
-    def locate(self, t):
-        """Return segment index and local coordinate x in [0, 1] of times t, s."""
-        return _locate(self.starts, self.h, np.clip(np.asarray(t, dtype=float), 0.0, self.tf))
-
     def basis(self, seg, x, orders=3):
         """Return d^m B_{seg+a}/dt^m at local x, a = 0..5, for m < orders: list of (n, 6)."""
         both = _power_rows(x, orders) @ np.swapaxes(self.coef[seg], 1, 2)   # (n, m, basis)
@@ -201,16 +197,6 @@ class QuinticPath:
         c = self.packed(p, orders) / self.h[:, None, None] ** np.arange(WIDTH)[:, None]
         return PPoly.construct_fast(np.ascontiguousarray(np.moveaxis(c[:, ::-1], 1, 0)),
                                     self.starts, extrapolate=False)   # breaks: increasing
-
-    def evaluate(self, p, t, orders=3):
-        """Return q, qd, qdd (orders of them) at times t, by one Horner pass per segment."""
-        seg, x = self.locate(np.atleast_1d(t))
-        c = self.packed(p, orders)[seg]
-        x = x[:, None]
-        value = c[:, -1]
-        for k in range(WIDTH - 2, -1, -1):
-            value = value * x + c[:, k]
-        return tuple(value[:, 2 * m:2 * m + 2] for m in range(orders))
 
     def velocity_rows(self):
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""

@@ -360,7 +360,7 @@ def test_the_segments_where_the_hand_strays_from_its_corridor_are_found():
     expected = []
     for k in range(path.segments):
         t = np.linspace(path.starts[k], path.starts[k] + path.h[k], 400)
-        q = path.evaluate(p, t, 1)[0]
+        q = path.piecewise(p, 1)(t)
         if np.abs(line_offset(NORMAL.arm, start, goal, q)).max() > 0.004 + 1e-6:
             expected.append(k)
     assert 0 < len(expected) < path.segments

@@ -132,7 +132,7 @@ def test_crossings_are_where_a_muscle_length_meets_l0(seed):
     assert np.all(np.diff(path.starts[seg] + x * path.h[seg]) >= 0.0)
     # As many as the sign changes of l - l0 on a dense grid.
     t = np.linspace(0.0, path.tf, 20001)
-    stretch = mus.lengths(path.evaluate(p, t, 1)[0]) - mus.l0
+    stretch = mus.lengths(path.piecewise(p, 1)(t)) - mus.l0
     assert seg.size == np.sum(stretch[1:] * stretch[:-1] < 0.0) > 2
 
 
