@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 from rehab_traj_planner.model.kinematics import line_offset, UnreachableError
-from rehab_traj_planner.solvers.interior import DeadlineReached, Solver
+from rehab_traj_planner.solvers.interior import COLD_MU, DeadlineReached, Solver
 from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, LinearLimits
 from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
     minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
@@ -445,10 +445,15 @@ def _refine(attempt, x, solver, first, strays_only=False):
         breaks = split(breaks, set(moved[halved].tolist()), ROUGH_SPLIT)
     refined = _Attempt(path.problem, breaks)
     start = _placed(refined, inserted(path.breaks, refined.path.breaks, p))
-    solver.cost, solver.limits, solver.mu_start = refined.cost, refined.limits, WARM_MU
-    solver.project = _projection(refined)
+    _use(solver, refined, WARM_MU)
     x, value, ok, message = solver.solve(start)
     return refined, x, value, ok, message
+
+
+def _use(solver, attempt, mu_start):
+    """Point the solver at an attempt's cost and limits, from a barrier weight mu_start."""
+    solver.cost, solver.limits, solver.mu_start = attempt.cost, attempt.limits, mu_start
+    solver.project = _projection(attempt)
 
 
 def _rough(path, p):
@@ -538,18 +543,29 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadlin
         # Solves that only find where to refine stop at a looser tolerance.
         solver.tol = max(tol, LOCATE_TOL)
         x, value, ok, message = solver.solve(start)
-        known = x                      # the latest solution on fine's knots
+        if not ok and start is not fine.anchor:
+            # A path riding l = l0 makes J kinked along it, and Newton can creep there
+            # for hundreds of steps: from a carried-over start, once more from the anchor.
+            _use(solver, fine, COLD_MU)
+            x, value, ok, message = solver.solve(fine.anchor)
+        known, reached = x, solver.tol     # the latest solution on fine's knots, its tol
         for k in range(REFINE_PASSES):
             if not ok:
                 break
             if k == REFINE_PASSES - 1:
                 solver.tol = tol
             before = fine
-            fine, x, value, ok, message = _refine(fine, x, solver, k == 0)
-            known = x
+            fine, *solved = _refine(fine, x, solver, k == 0)
             if fine is before:
                 break
-        if ok and solver.tol > tol:
+            if not solved[2]:
+                # The refined knots' solve failed (creeping, as above): finish on these.
+                fine = before
+                _use(solver, fine, WARM_MU)
+                break
+            x, value, ok, message = solved
+            known, reached = x, solver.tol
+        if ok and reached > tol:
             solver.tol, solver.mu_start = tol, WARM_MU
             x, value, ok, message = solver.solve(x)
         for _ in range(STRAY_PASSES):

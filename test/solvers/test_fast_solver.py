@@ -10,7 +10,9 @@ from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_f
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.paper.bench import sweep_cases
 from rehab_traj_planner.planning import reach_problem
-from rehab_traj_planner.solvers.fast import default_segments, solve_fast
+from rehab_traj_planner.solvers.fast import COARSE_ITERATIONS, COARSENING, default_segments, \
+    LOCATE_TOL, solve_fast
+from rehab_traj_planner.solvers.interior import Solver
 from rehab_traj_planner.solvers.problem import minimum_jerk_profile, ReachProblem
 from scipy.integrate import simpson, solve_ivp
 from test_torque_kernel import dense
@@ -150,6 +152,62 @@ def test_samples_are_at_the_rate_and_end_exactly_at_the_duration():
 def test_a_solve_that_does_not_converge_is_reported():
     solution = solve_fast(problem_of('S1', 'T3', FLEXOR_TIGHTNESS), max_iterations=1)
     assert not solution.converged and 'iteration limit' in solution.message
+
+
+def _slow(reach, scale, patient=FLEXOR_TIGHTNESS):
+    problem = problem_of(*reach, patient)
+    return ReachProblem(problem.start, problem.goal, problem.duration * scale, problem.arm,
+                        problem.muscles, problem.rom_lower, problem.rom_upper)
+
+
+def _failing(monkeypatch, fails):
+    """Make each solve for which fails(solver) holds end as a creeping one does."""
+    solve = Solver.solve
+    tols = []
+
+    def failing(self, x):
+        tols.append(self.tol)
+        if fails(self):
+            self.last = (math.nan, False)
+            return x, math.nan, False, 'iteration limit reached'
+        return solve(self, x)
+    monkeypatch.setattr(Solver, 'solve', failing)
+    return tols
+
+
+def test_a_fine_solve_that_fails_from_the_multi_start_is_retried_from_the_anchor(monkeypatch):
+    problem = _slow(('S2', 'T2'), 4.0)
+    plan = solve_fast(problem)
+    fine = []
+
+    def first_fine(solver):
+        fine.append(solver.max_iterations != COARSE_ITERATIONS)
+        return fine[-1] and fine.count(True) == 1
+    _failing(monkeypatch, first_fine)
+    retried = solve_fast(problem)
+    assert fine.count(False) >= 2 and retried.converged
+    assert retried.cost == pytest.approx(plan.cost, rel=1e-6)
+
+
+def test_a_refined_solve_that_fails_leaves_the_plan_on_the_knots_before(monkeypatch):
+    problem = _slow(('S2', 'T2'), 4.0)
+    plan = solve_fast(problem)
+    uniform_segments = COARSENING * math.ceil(default_segments(problem) / COARSENING)
+    _failing(monkeypatch, lambda solver: solver.cost.path.segments > uniform_segments)
+    kept = solve_fast(problem)
+    # Nested knots: the refined optimum is the lower, the uniform one close above it.
+    assert kept.converged and plan.cost <= kept.cost <= plan.cost * (1.0 + 1e-4)
+    assert kept.evaluate(0.5 * problem.duration)[0].shape == (1, 2)
+
+
+@pytest.mark.parametrize('seed, case', [(10, 16), (10, 19)])
+def test_the_last_solve_of_a_plan_is_at_its_tolerance(monkeypatch, seed, case):
+    # Sweep reaches whose second refinement pass finds nothing to cut: they had ended
+    # on the looser solve that only locates where to refine.
+    _, patient, start, goal, duration = sweep_cases(seed, 150)[case]
+    tols = _failing(monkeypatch, lambda solver: False)
+    plan = solve_fast(reach_problem(patient, start, goal, duration), tol=1e-9)
+    assert plan.converged and LOCATE_TOL in tols and tols[-1] == 1e-9
 
 
 def test_a_plan_faster_than_the_patient_may_move_is_refused():
