@@ -28,7 +28,8 @@ SEGMENT_TIME = 0.05       # s between knots
 MIN_SEGMENTS = 16
 MAX_SEGMENTS = 400
 MULTISTART_DURATION = 1.5  # s; slower reaches with muscles try several initial guesses
-COARSENING = 4            # ... ranked on a knot vector this many times coarser
+COARSENING = 8            # ... ranked on a knot vector this many times coarser
+CORRIDOR_COARSENING = 4   # ... or this many with a corridor, its rows' check times
 COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
 BASIN = 0.02              # rad: a guess's run this close to an earlier one's end joins it
 LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
@@ -479,7 +480,7 @@ def _rough(path, p):
     return np.flatnonzero(strain > ROUGHNESS * speed)
 
 
-def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadline=None,
+def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline=None,
                initial=None):
     """
     Solve the minimum-torque reach to convergence in milliseconds.
@@ -504,7 +505,8 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadlin
     graded = len(breaks) - 1 > segments
     several = (initial is None and problem.muscles_active
                and problem.duration >= MULTISTART_DURATION)
-    ratio = min(COARSENING, segments // MIN_SEGMENTS) if several and not graded else 1
+    coarsening = CORRIDOR_COARSENING if problem.hand_corridor > 0.0 else COARSENING
+    ratio = min(coarsening, segments // MIN_SEGMENTS) if several and not graded else 1
     if ratio > 1:
         segments = ratio * math.ceil(segments / ratio)
         breaks = uniform(segments)
@@ -542,6 +544,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadlin
                 start = _carried_over(fine, fine.path.free_of(p))
         # Solves that only find where to refine stop at a looser tolerance.
         solver.tol = max(tol, LOCATE_TOL)
+        solver.locating = solver.tol > tol
         x, value, ok, message = solver.solve(start)
         if not ok and start is not fine.anchor:
             # A path riding l = l0 makes J kinked along it, and Newton can creep there
@@ -553,7 +556,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadlin
             if not ok:
                 break
             if k == REFINE_PASSES - 1:
-                solver.tol = tol
+                solver.tol, solver.locating = tol, False
             before = fine
             fine, *solved = _refine(fine, x, solver, k == 0)
             if fine is before:
@@ -566,7 +569,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-10, deadlin
             x, value, ok, message = solved
             known, reached = x, solver.tol
         if ok and reached > tol:
-            solver.tol, solver.mu_start = tol, WARM_MU
+            solver.tol, solver.locating, solver.mu_start = tol, False, WARM_MU
             x, value, ok, message = solver.solve(x)
         for _ in range(STRAY_PASSES):
             if not ok:

@@ -27,6 +27,8 @@ SHIFTS = (1e-8, 1e-6)      # an indefinite Hessian is shifted by these shares
 FRACTION = 0.995    # of the distance to the boundary a step may go (slacks, multipliers)
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
 COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold
+NOISE_TOL = 1e-10   # the noise shares of a solve at a looser tol that is not locating scale
+#                     with this tol (a final answer keeps NOISE_FLOOR's accuracy)
 
 
 class DeadlineReached(Exception):
@@ -101,6 +103,7 @@ class Solver:
         self.iterations = 0
         self.history = []
         self.mu_start = 1e-3       # initial barrier weight, relative to J / rows
+        self.locating = False      # a loose solve that only finds where to refine
         self.joined = None         # optional x -> bool: stop, this run joins a known solution
         self.project = None        # optional x -> x or None: back inside the curved rows
         self._known = None         # (cost, x, terms) where the last solve converged
@@ -111,9 +114,13 @@ class Solver:
         if self.deadline is not None and time.perf_counter() > self.deadline:
             raise DeadlineReached
 
+    def _noise_tol(self):
+        """Return the tol the noise shares scale with: tol, at most NOISE_TOL unless locating."""
+        return self.tol if self.locating else min(self.tol, NOISE_TOL)
+
     def _at_floor(self, slope, value):
         """Tell whether a predicted decrease is within the quadrature's noise (see NOISE_FLOOR)."""
-        return -slope <= max(1e3 * self.tol, NOISE_FLOOR) * value
+        return -slope <= max(1e3 * self._noise_tol(), NOISE_FLOOR) * value
 
     def _kinked(self, slope, value, cut):
         """
@@ -128,7 +135,7 @@ class Solver:
 
     def _kink_share(self):
         """Return the share of J below which a cut step's predicted decrease is noise."""
-        return min(NOISE_FLOOR, 1e3 * self.tol)
+        return min(NOISE_FLOOR, 1e3 * self._noise_tol())
 
     def solve(self, x):
         """Minimise from a strictly feasible x; return x, J, ok, message."""

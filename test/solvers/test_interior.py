@@ -67,3 +67,18 @@ def test_interior_point_stalled_ends_converged_only_within_the_accuracy(attempt,
     x, value, ok, message = solver.solve(x0)
     assert ok == converged
     assert message == ('converged' if converged else 'line search failed')
+
+
+@pytest.mark.parametrize('tol, locating, share, converged', [
+    (1e-8, False, 8e-6, False),    # a final answer: the noise floor stays 1e-6 J at 1e-8
+    (1e-10, False, 8e-6, False),
+    (1e-7, True, 2e-5, True),      # a solve that only locates where to refine: 1e3 tol
+    (1e-7, False, 2e-5, False)])
+def test_the_noise_floor_of_a_final_solve_does_not_loosen_with_its_tolerance(
+        attempt, tol, locating, share, converged):
+    x0 = attempt.anchor
+    c = x0 + np.sqrt(share / x0.size)     # predicted decrease share, above STALLED
+    solver = Solver(Frozen(c, x0), attempt.limits, None, tol, 50)
+    solver.locating = locating
+    x, value, ok, message = solver.solve(x0)
+    assert share > STALLED and ok == converged and np.array_equal(x, x0)
