@@ -29,7 +29,7 @@ BAND = LOCAL - 1            # upper bandwidth of the interleaved variables 2 i +
 @functools.lru_cache(maxsize=64)
 def uniform(segments):
     """Return the breaks of N equal segments."""
-    return tuple(float(v) for v in np.linspace(0.0, 1.0, int(segments) + 1))
+    return tuple(np.linspace(0.0, 1.0, int(segments) + 1).tolist())
 
 
 def split(breaks, which, parts):
@@ -43,7 +43,7 @@ def split(breaks, which, parts):
     inner = step * ((b[seg + 1] - b[seg]) / cuts[seg]) + b[seg]
     ends = np.cumsum(cuts) - 1
     inner[ends] = b[1:]
-    return tuple(float(v) for v in np.concatenate((b[:1], inner)))
+    return tuple(np.concatenate((b[:1], inner)).tolist())
 
 
 @functools.lru_cache(maxsize=64)
