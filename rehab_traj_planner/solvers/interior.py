@@ -15,6 +15,9 @@ from rehab_traj_planner.solvers.spline import BAND
 
 JAMMED = 0.1        # an interior-point step this short re-centres the barrier,
 JAM_LIMIT = 100     # ... unless so many in a row were (no corridor): the barrier falls
+JAM_REUSE = 3       # after this many short steps in a row a line search starts at
+JAM_GROWTH = 4.0    # ... this times the last step, not at 1 (Newton creeping along a kink
+#                     of J, a path riding l = l0, had its steps cut 10-14 times each)
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
 #                     is at the quadrature's noise floor: a new l = l0 crossing changes
 #                     the quadrature rule of its segment, and J jumps by its error
@@ -218,7 +221,7 @@ class Solver:
         # which re-centring does not undo; the corridor's curved edge needs re-centring.
         bends = bool(np.any(curved))
         jam_limit = JAM_LIMIT if not bends else math.inf
-        cut, jammed, hopeful = False, 0, True
+        cut, jammed, hopeful, last = False, 0, True, 1.0
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             if k:   # the first iterate was counted by Newton
@@ -255,6 +258,8 @@ class Solver:
             # At the quadrature's noise floor the merit cannot fall any more: done.
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
             first, longest = True, alpha
+            if jammed >= JAM_REUSE:
+                alpha = min(alpha, JAM_GROWTH * last)
             while True:
                 trial = lim.keep_inside(x, step, alpha, 0.005)
                 s_trial, barrier = lim.slack_barrier(trial)
@@ -278,7 +283,7 @@ class Solver:
                         return x, value, True, 'converged'
                     return x, value, False, 'line search failed'
             lam = _dual_step(mu, s, lam, sigma, ds)
-            x, s, log_s, cut = trial, s_trial, barrier, alpha < longest
+            x, s, log_s, cut, last = trial, s_trial, barrier, alpha < longest, alpha
             hopeful = not cut
             terms = candidate if candidate[1] is not None else self.cost(x)
             if self.joined is not None and self.joined(x):

@@ -14,6 +14,7 @@ from rehab_traj_planner.solvers.fast import COARSE_ITERATIONS, COARSENING, defau
     LOCATE_TOL, solve_fast
 from rehab_traj_planner.solvers.interior import Solver
 from rehab_traj_planner.solvers.problem import minimum_jerk_profile, ReachProblem
+from rehab_traj_planner.solvers.torque_cost import TorqueCost
 from scipy.integrate import simpson, solve_ivp
 from test_torque_kernel import dense
 
@@ -208,6 +209,20 @@ def test_the_last_solve_of_a_plan_is_at_its_tolerance(monkeypatch, seed, case):
     tols = _failing(monkeypatch, lambda solver: False)
     plan = solve_fast(reach_problem(patient, start, goal, duration), tol=1e-9)
     assert plan.converged and LOCATE_TOL in tols and tols[-1] == 1e-9
+
+
+def test_a_creeping_solve_starts_its_line_searches_near_the_last_step(monkeypatch):
+    # Robustness seed 162 #11, a 19.8 s random-profile reach: a muscle rides l = l0 and
+    # Newton creeps for hundreds of steps. Each line search had halved 8 times on average
+    # from a full step; after JAM_REUSE short steps it starts at 4x the last one.
+    _, patient, start, goal, duration = sweep_cases(162, 150)[11]
+    evaluations = []
+    cost = TorqueCost.__call__
+    monkeypatch.setattr(TorqueCost, '__call__',
+                        lambda self, *args: evaluations.append(1) or cost(self, *args))
+    plan = solve_fast(reach_problem(patient, start, goal, duration))
+    assert plan.converged and plan.iterations > 300
+    assert len(evaluations) < 6 * plan.iterations
 
 
 def test_a_plan_faster_than_the_patient_may_move_is_refused():
