@@ -15,7 +15,7 @@ from rehab_traj_planner.solvers.spline import BAND
 
 JAMMED = 0.1        # an interior-point step this short re-centres the barrier,
 JAM_LIMIT = 100     # ... unless so many in a row were (no corridor): the barrier falls
-JAM_REUSE = 3       # after this many short steps in a row a line search starts at
+JAM_REUSE = 3       # after this many short steps in a row (no corridor) a line search starts at
 JAM_GROWTH = 4.0    # ... this times the last step, not at 1 (Newton creeping along a kink
 #                     of J, a path riding l = l0, had its steps cut 10-14 times each)
 NOISE_FLOOR = 1e-6  # a line search stuck with a predicted decrease below this share of J
@@ -221,6 +221,7 @@ class Solver:
         # which re-centring does not undo; the corridor's curved edge needs re-centring.
         bends = bool(np.any(curved))
         jam_limit = JAM_LIMIT if not bends else math.inf
+        reuse = JAM_REUSE if not bends else math.inf      # (the corridor's took more steps)
         cut, jammed, hopeful, last = False, 0, True, 1.0
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
@@ -258,7 +259,7 @@ class Solver:
             # At the quadrature's noise floor the merit cannot fall any more: done.
             floor = self._at_floor(slope, value) and mu <= max(mu_final, NOISE_FLOOR * scale)
             first, longest = True, alpha
-            if jammed >= JAM_REUSE:
+            if jammed >= reuse:
                 alpha = min(alpha, JAM_GROWTH * last)
             while True:
                 trial = lim.keep_inside(x, step, alpha, 0.005)
