@@ -263,7 +263,8 @@ class _Attempt:
         out = [self.anchor]
         if several:
             for guess in (_hand_guess(self.path), _park_guess(self.path)):
-                if guess is not None:
+                # With a corridor the hand guess is the anchor itself: its run only joined.
+                if guess is not None and not np.array_equal(guess, self.anchor):
                     guess = _into_limits(self.limits, guess, self.anchor)
                     if guess is not None:
                         out.append(guess)
