@@ -10,8 +10,8 @@ from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_f
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.paper.bench import sweep_cases
 from rehab_traj_planner.planning import reach_problem
-from rehab_traj_planner.solvers.fast import COARSE_ITERATIONS, COARSENING, default_segments, \
-    LOCATE_TOL, solve_fast
+from rehab_traj_planner.solvers.fast import COARSE_ITERATIONS, default_segments, LOCATE_TOL, \
+    solve_fast
 from rehab_traj_planner.solvers.interior import Solver
 from rehab_traj_planner.solvers.problem import minimum_jerk_profile, ReachProblem
 from rehab_traj_planner.solvers.torque_cost import TorqueCost
@@ -193,8 +193,13 @@ def test_a_fine_solve_that_fails_from_the_multi_start_is_retried_from_the_anchor
 def test_a_refined_solve_that_fails_leaves_the_plan_on_the_knots_before(monkeypatch):
     problem = _slow(('S2', 'T2'), 4.0)
     plan = solve_fast(problem)
-    uniform_segments = COARSENING * math.ceil(default_segments(problem) / COARSENING)
-    _failing(monkeypatch, lambda solver: solver.cost.path.segments > uniform_segments)
+    uniform = []      # the segments of the first fine solve, on uniform knots
+
+    def refined(solver):
+        if solver.max_iterations != COARSE_ITERATIONS and not uniform:
+            uniform.append(solver.cost.path.segments)
+        return bool(uniform) and solver.cost.path.segments > uniform[0]
+    _failing(monkeypatch, refined)
     kept = solve_fast(problem)
     # Nested knots: the refined optimum is the lower, the uniform one close above it.
     assert kept.converged and plan.cost <= kept.cost <= plan.cost * (1.0 + 1e-4)
