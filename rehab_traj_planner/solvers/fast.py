@@ -17,7 +17,8 @@ import time
 import numpy as np
 from rehab_traj_planner.model.kinematics import line_offset, UnreachableError
 from rehab_traj_planner.solvers.interior import COLD_MU, DeadlineReached, Solver
-from rehab_traj_planner.solvers.limits import box, CorridorLimits, Limits, LinearLimits
+from rehab_traj_planner.solvers.limits import box, CorridorLimits, KinkLimits, Limits, \
+    LinearLimits
 from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
     minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
 from rehab_traj_planner.solvers.spline import BAND, DEGREE, greville, inserted, \
@@ -50,6 +51,10 @@ PHASE_ONE_ITERATIONS = 60
 PROJECT_ITERATIONS = 5    # ... when it pulls an interior-point step back into the corridor
 WARM_MARGIN = 0.002       # ... there and for warm starts, this share inside the radius
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
+RIDE_ITERATIONS = 60      # a first fine solve this long is searched for muscles riding l0:
+RIDE_TOL = 1e-6           # m: control points this close to l0, in runs of at least
+RIDE_RUN = 2 * WIDTH      # ... this many, are held on the slack side from then on
+RIDE_INSIDE = 1e-7        # m: ... starting this far inside it
 JOINTS = ('shoulder', 'elbow')
 
 
@@ -200,12 +205,25 @@ def _speed_breaks(problem, segments):
 class _Attempt:
     """One resolution of a problem: path, cost, limits and its strictly feasible anchor."""
 
-    def __init__(self, problem, breaks):
+    def __init__(self, problem, breaks, riding=()):
         self.path = path = QuinticPath(problem, breaks, problem.boundary_acceleration == 'zero')
         self.cost = TorqueCost(path)
         sets = [LinearLimits(path)]
         if problem.hand_corridor > 0.0:
             sets.append(CorridorLimits(path))
+        # (muscle, from, to) in s: stretches where the muscle is held slack (_riding)
+        self.riding = riding
+        self.kinks = None
+        if riding:
+            t = greville(path.breaks, path.tf)
+            inner = np.arange(path.fixed, path.count - path.fixed)
+            points = [(k, i) for k, a, b in riding
+                      for i in inner[(t[inner] >= a) & (t[inner] <= b)]]
+            if points:
+                muscles = self.cost.muscles
+                self.kinks = KinkLimits(path, muscles[:, :2], muscles[:, 3] - muscles[:, 2],
+                                        points)
+                sets.append(self.kinks)
         self.limits = Limits(sets)
 
     @functools.cached_property
@@ -382,6 +400,63 @@ def _warm_start(attempt, evaluate):
     return _placed(attempt, interpolate(path.breaks, path.tf, q))
 
 
+def _riding(attempt, x):
+    """
+    Return (muscle, from, to) of the stretches where the path of x rides l = l0, in s.
+
+    Runs of RIDE_RUN control points or more within RIDE_TOL of l0, less their first
+    and last point (the path leaves l0 there), by the points' Greville abscissae.
+    """
+    muscles, path = attempt.cost.muscles, attempt.path
+    if muscles.size == 0:
+        return ()
+    stretch = path.full(x) @ muscles[:, :2].T + muscles[:, 2] - muscles[:, 3]   # (points, K)
+    t = greville(path.breaks, path.tf)
+    out = []
+    for k in range(stretch.shape[1]):
+        on = np.concatenate(([0], (np.abs(stretch[:, k]) < RIDE_TOL).astype(int), [0]))
+        edges = np.flatnonzero(np.diff(on))
+        for a, b in zip(edges[::2], edges[1::2]):      # the run of points a .. b - 1
+            if b - a >= RIDE_RUN:
+                out.append((k, float(t[a + 1]), float(t[b - 2])))
+    return tuple(out)
+
+
+def _slack_side(attempt, x):
+    """
+    Return x with each point of the kink rows RIDE_INSIDE onto its slack side, else None.
+
+    Moved along one joint, the first (elbow, then shoulder) that stays inside its
+    bounds: a path riding l0 may press the other on a face of the box at once.
+    """
+    kinks, (lower, upper) = attempt.kinks, attempt.limits.bounds
+    x = x.copy()
+    slack = kinks.slack(x)
+    for r in np.flatnonzero(slack < RIDE_INSIDE):
+        need = RIDE_INSIDE - slack[r]                  # l falls by need: lever . dP = -need
+        for col, lever in sorted(zip(kinks.cols[r], kinks.coefs[r]), reverse=True):
+            if lever != 0.0 and lower[col] < x[col] - need / lever < upper[col]:
+                x[col] -= need / lever
+                break
+    return x if attempt.limits.strict(x) else None
+
+
+def _kinked(problem, breaks, riding, p):
+    """
+    Return an attempt on these knots and control points p placed strictly inside it.
+
+    Where ``riding`` holds muscles slack (KinkLimits), p is moved onto the slack
+    side; if that cannot be made strictly feasible, the attempt goes without them.
+    """
+    attempt = _Attempt(problem, breaks, riding)
+    if attempt.kinks is not None:
+        x = _slack_side(attempt, _off_the_faces(attempt.path, attempt.path.free_of(p), 0.0))
+        if x is not None:
+            return attempt, x
+        attempt = _Attempt(problem, breaks)
+    return attempt, _placed(attempt, p)
+
+
 def _placed(attempt, p):
     """Return the free points of all control points p made for these knots, strictly inside."""
     # Points made from other knots may cross a bound the motion touches: clip first.
@@ -445,8 +520,8 @@ def _refine(attempt, x, solver, first, strays_only=False):
         extra[list(around)] = LOCAL_SPLIT - 1
         moved = np.cumsum(extra) - extra + np.arange(path.segments)
         breaks = split(breaks, set(moved[halved].tolist()), ROUGH_SPLIT)
-    refined = _Attempt(path.problem, breaks)
-    start = _placed(refined, inserted(path.breaks, refined.path.breaks, p))
+    refined, start = _kinked(path.problem, breaks, attempt.riding,
+                             inserted(path.breaks, breaks, p))
     _use(solver, refined, WARM_MU)
     x, value, ok, message = solver.solve(start)
     return refined, x, value, ok, message
@@ -546,12 +621,28 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
         # Solves that only find where to refine stop at a looser tolerance.
         solver.tol = max(tol, LOCATE_TOL)
         solver.locating = solver.tol > tol
+        begun = solver.iterations
+        # Past RIDE_ITERATIONS, a solve whose path rides l = l0 stops to hold it slack.
+        solver.joined = lambda x: (solver.iterations - begun >= RIDE_ITERATIONS
+                                   and bool(_riding(fine, x)))
         x, value, ok, message = solver.solve(start)
-        if not ok and start is not fine.anchor:
+        if not ok and message != 'joined' and start is not fine.anchor:
             # A path riding l = l0 makes J kinked along it, and Newton can creep there
             # for hundreds of steps: from a carried-over start, once more from the anchor.
             _use(solver, fine, COLD_MU)
             x, value, ok, message = solver.solve(fine.anchor)
+        solver.joined = None
+        riding = _riding(fine, x) if solver.iterations - begun >= RIDE_ITERATIONS else ()
+        if riding:
+            # Crept along l0: hold those stretches slack (smooth), here and on refined knots.
+            held, inside = _kinked(problem, fine.path.breaks, riding, fine.path.full(x))
+            if held.kinks is not None:
+                _use(solver, held, WARM_MU)
+                solved = solver.solve(inside)
+                if solved[2] and (not ok or solved[1] <= value):
+                    fine, (x, value, ok, message) = held, solved
+                else:
+                    _use(solver, fine, WARM_MU)
         known, reached = x, solver.tol     # the latest solution on fine's knots, its tol
         for k in range(REFINE_PASSES):
             if not ok:

@@ -13,7 +13,7 @@ import types
 import numpy as np
 from rehab_traj_planner.model.kinematics import hand_mirror, start_goal_line
 from rehab_traj_planner.solvers import _interior_kernel, _limits_kernel
-from rehab_traj_planner.solvers.spline import LOCAL, velocity_scale
+from rehab_traj_planner.solvers.spline import DEGREE, LOCAL, velocity_scale
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 ROW_WIDTH = 2             # a linear row touches two neighbouring control points at most (V_j;
@@ -186,6 +186,30 @@ class CorridorLimits(_Rows):
         half = len(self) // 2
         _limits_kernel.rows(_GRAM, self.cols[:half], self._gradient,
                             sigma[:half] + sigma[half:], band)
+
+
+class KinkLimits(_Rows):
+    """
+    l_k(P_i) <= l0_k on chosen control points: muscle k slack there, the smooth side of eq. (12).
+
+    Where the optimum rides l = l0 for seconds (a tight muscle just slack), J has a
+    kink across the path and Newton creeps; on the slack side it is smooth. l is
+    linear in q, so by the convex hull these rows keep each segment whose six
+    points carry them slack: j_k . P_i <= l0_k - d_k. ``points`` are (muscle, point).
+    """
+
+    def __init__(self, path, levers, rest, points):
+        self.size = 2 * path.free
+        muscle, point = np.array(points, dtype=np.int64).reshape(-1, 2).T
+        free = point - path.fixed
+        self.cols = np.ascontiguousarray(np.stack((2 * free, 2 * free + 1), axis=1))
+        self.coefs = np.ascontiguousarray(levers[muscle], dtype=float)
+        self.bounds = rest[muscle].astype(float)
+        self.segment = np.clip(point - DEGREE // 2 - 1, 0, path.segments - 1)
+
+    def slack(self, x):
+        """Return l0 - l at the rows' control points, m."""
+        return self.bounds - self.direction(x)
 
 
 class Limits:

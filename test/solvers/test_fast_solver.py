@@ -10,10 +10,12 @@ from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_f
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.paper.bench import sweep_cases
 from rehab_traj_planner.planning import reach_problem
+from rehab_traj_planner.solvers import fast
 from rehab_traj_planner.solvers.fast import COARSE_ITERATIONS, default_segments, LOCATE_TOL, \
     solve_fast
 from rehab_traj_planner.solvers.interior import Solver
 from rehab_traj_planner.solvers.problem import minimum_jerk_profile, ReachProblem
+from rehab_traj_planner.solvers.spline import greville, uniform
 from rehab_traj_planner.solvers.torque_cost import TorqueCost
 from scipy.integrate import simpson, solve_ivp
 from test_torque_kernel import dense
@@ -218,9 +220,11 @@ def test_the_last_solve_of_a_plan_is_at_its_tolerance(monkeypatch, seed, case):
 
 def test_a_creeping_solve_starts_its_line_searches_near_the_last_step(monkeypatch):
     # Robustness seed 162 #11, a 19.8 s random-profile reach: a muscle rides l = l0 and
-    # Newton creeps for hundreds of steps. Each line search had halved 8 times on average
-    # from a full step; after JAM_REUSE short steps it starts at 4x the last one.
+    # Newton creeps for hundreds of steps (with the muscle not held slack, as below).
+    # Each line search had halved 8 times on average from a full step; after JAM_REUSE
+    # short steps it starts at 4x the last one.
     _, patient, start, goal, duration = sweep_cases(162, 150)[11]
+    monkeypatch.setattr(fast, 'RIDE_ITERATIONS', 10 ** 6)
     evaluations = []
     cost = TorqueCost.__call__
     monkeypatch.setattr(TorqueCost, '__call__',
@@ -228,6 +232,43 @@ def test_a_creeping_solve_starts_its_line_searches_near_the_last_step(monkeypatc
     plan = solve_fast(reach_problem(patient, start, goal, duration))
     assert plan.converged and plan.iterations > 300
     assert len(evaluations) < 6 * plan.iterations
+
+
+def _riding_reach(seed=189, case=2):
+    # Robustness seed 189 #2, an 8.8 s random-profile reach whose biarticular muscle
+    # rides l = l0 for seconds: Newton crept for hundreds of steps in each solve.
+    _, patient, start, goal, duration = sweep_cases(seed, 150)[case]
+    return reach_problem(patient, start, goal, duration)
+
+
+def test_a_path_riding_l0_is_held_on_the_slack_side_at_no_higher_cost(monkeypatch):
+    problem = _riding_reach()
+    held = solve_fast(problem)
+    monkeypatch.setattr(fast, 'RIDE_ITERATIONS', 10 ** 6)
+    crept = solve_fast(problem)
+    assert held.converged and crept.converged
+    assert held.cost <= crept.cost * (1.0 + 1e-7)
+    assert held.iterations < 0.5 * crept.iterations
+
+
+def test_riding_stretches_are_found_from_the_muscle_lengths():
+    problem = _riding_reach()
+    attempt = fast._Attempt(problem, uniform(40))
+    muscles = problem.muscles
+    k = 0
+    rest = np.linalg.lstsq(muscles.jacobian[k:k + 1], [muscles.l0[k] - muscles.offset[k]],
+                           rcond=None)[0]          # a posture where muscle k is at l0
+    p = attempt.path.full(attempt.anchor)
+    p[10:22] = rest                                # 12 control points at l = l0
+    t = greville(attempt.path.breaks, attempt.path.tf)
+    assert fast._riding(attempt, attempt.path.free_of(p)) == ((k, t[11], t[20]),)
+    p[16] += 1e-3                                  # runs of 6 and 5 points: too short
+    assert fast._riding(attempt, attempt.path.free_of(p)) == ()
+    # The rows held slack there: l0 - l at each point, by the model's muscle lengths.
+    held = fast._Attempt(problem, attempt.path.breaks, ((k, t[11], t[20]),))
+    x = held.path.free_of(p)
+    lengths = muscles.lengths(held.path.full(x))[:, k]
+    assert held.kinks.slack(x) == pytest.approx(muscles.l0[k] - lengths[11:21], abs=1e-12)
 
 
 def test_a_plan_faster_than_the_patient_may_move_is_refused():
