@@ -422,6 +422,17 @@ def _riding(attempt, x):
     return tuple(out)
 
 
+def _merged(riding):
+    """Return (muscle, from, to) stretches with the overlapping ones of a muscle joined."""
+    out = []
+    for k, a, b in sorted(riding):
+        if out and out[-1][0] == k and a <= out[-1][2]:
+            out[-1] = (k, out[-1][1], max(b, out[-1][2]))
+        else:
+            out.append((k, a, b))
+    return tuple(out)
+
+
 def _slack_side(attempt, x):
     """
     Return x with each point of the kink rows RIDE_INSIDE onto its slack side, else None.
@@ -524,6 +535,8 @@ def _refine(attempt, x, solver, first, strays_only=False):
                              inserted(path.breaks, breaks, p))
     _use(solver, refined, WARM_MU)
     x, value, ok, message = solver.solve(start)
+    if refined.riding:
+        refined.riding = _merged(refined.riding + _riding(refined, x))
     return refined, x, value, ok, message
 
 
@@ -641,6 +654,8 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
                 solved = solver.solve(inside)
                 if solved[2] and (not ok or solved[1] <= value):
                     fine, (x, value, ok, message) = held, solved
+                    # Found early, the stretches grow as the held solve converges.
+                    fine.riding = _merged(riding + _riding(fine, x))
                 else:
                     _use(solver, fine, WARM_MU)
         known, reached = x, solver.tol     # the latest solution on fine's knots, its tol
