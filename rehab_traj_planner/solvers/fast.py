@@ -21,6 +21,7 @@ from rehab_traj_planner.solvers.limits import box, CorridorLimits, KinkLimits, L
     LinearLimits
 from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
     minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
+from rehab_traj_planner.solvers.riding import merged, onto_slack_side, riding_stretches
 from rehab_traj_planner.solvers.spline import BAND, DEGREE, greville, inserted, \
     interpolate, QuinticPath, split, uniform, WIDTH
 from rehab_traj_planner.solvers.torque_cost import TorqueCost
@@ -51,10 +52,7 @@ PHASE_ONE_ITERATIONS = 60
 PROJECT_ITERATIONS = 5    # ... when it pulls an interior-point step back into the corridor
 WARM_MARGIN = 0.002       # ... there and for warm starts, this share inside the radius
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
-RIDE_ITERATIONS = 60      # a first fine solve this long is searched for muscles riding l0:
-RIDE_TOL = 1e-6           # m: control points this close to l0, in runs of at least
-RIDE_RUN = 2 * WIDTH      # ... this many, are held on the slack side from then on
-RIDE_INSIDE = 1e-7        # m: ... starting this far inside it
+RIDE_ITERATIONS = 60      # a first fine solve this long is searched for muscles riding l0
 JOINTS = ('shoulder', 'elbow')
 
 
@@ -401,55 +399,8 @@ def _warm_start(attempt, evaluate):
 
 
 def _riding(attempt, x):
-    """
-    Return (muscle, from, to) of the stretches where the path of x rides l = l0, in s.
-
-    Runs of RIDE_RUN control points or more within RIDE_TOL of l0, less their first
-    and last point (the path leaves l0 there), by the points' Greville abscissae.
-    """
-    muscles, path = attempt.cost.muscles, attempt.path
-    if muscles.size == 0:
-        return ()
-    stretch = path.full(x) @ muscles[:, :2].T + muscles[:, 2] - muscles[:, 3]   # (points, K)
-    t = greville(path.breaks, path.tf)
-    out = []
-    for k in range(stretch.shape[1]):
-        on = np.concatenate(([0], (np.abs(stretch[:, k]) < RIDE_TOL).astype(int), [0]))
-        edges = np.flatnonzero(np.diff(on))
-        for a, b in zip(edges[::2], edges[1::2]):      # the run of points a .. b - 1
-            if b - a >= RIDE_RUN:
-                out.append((k, float(t[a + 1]), float(t[b - 2])))
-    return tuple(out)
-
-
-def _merged(riding):
-    """Return (muscle, from, to) stretches with the overlapping ones of a muscle joined."""
-    out = []
-    for k, a, b in sorted(riding):
-        if out and out[-1][0] == k and a <= out[-1][2]:
-            out[-1] = (k, out[-1][1], max(b, out[-1][2]))
-        else:
-            out.append((k, a, b))
-    return tuple(out)
-
-
-def _slack_side(attempt, x):
-    """
-    Return x with each point of the kink rows RIDE_INSIDE onto its slack side, else None.
-
-    Moved along one joint, the first (elbow, then shoulder) that stays inside its
-    bounds: a path riding l0 may press the other on a face of the box at once.
-    """
-    kinks, (lower, upper) = attempt.kinks, attempt.limits.bounds
-    x = x.copy()
-    slack = kinks.slack(x)
-    for r in np.flatnonzero(slack < RIDE_INSIDE):
-        need = RIDE_INSIDE - slack[r]                  # l falls by need: lever . dP = -need
-        for col, lever in sorted(zip(kinks.cols[r], kinks.coefs[r]), reverse=True):
-            if lever != 0.0 and lower[col] < x[col] - need / lever < upper[col]:
-                x[col] -= need / lever
-                break
-    return x if attempt.limits.strict(x) else None
+    """Return the stretches where the path of x rides l = l0 (riding.riding_stretches)."""
+    return riding_stretches(attempt.path, attempt.cost.muscles, x)
 
 
 def _kinked(problem, breaks, riding, p):
@@ -461,7 +412,8 @@ def _kinked(problem, breaks, riding, p):
     """
     attempt = _Attempt(problem, breaks, riding)
     if attempt.kinks is not None:
-        x = _slack_side(attempt, _off_the_faces(attempt.path, attempt.path.free_of(p), 0.0))
+        x = onto_slack_side(attempt.kinks, attempt.limits,
+                            _off_the_faces(attempt.path, attempt.path.free_of(p), 0.0))
         if x is not None:
             return attempt, x
         attempt = _Attempt(problem, breaks)
@@ -536,7 +488,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     _use(solver, refined, WARM_MU)
     x, value, ok, message = solver.solve(start)
     if refined.riding:
-        refined.riding = _merged(refined.riding + _riding(refined, x))
+        refined.riding = merged(refined.riding + _riding(refined, x))
     return refined, x, value, ok, message
 
 
@@ -655,7 +607,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
                 if solved[2] and (not ok or solved[1] <= value):
                     fine, (x, value, ok, message) = held, solved
                     # Found early, the stretches grow as the held solve converges.
-                    fine.riding = _merged(riding + _riding(fine, x))
+                    fine.riding = merged(riding + _riding(fine, x))
                 else:
                     _use(solver, fine, WARM_MU)
         known, reached = x, solver.tol     # the latest solution on fine's knots, its tol
