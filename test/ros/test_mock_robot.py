@@ -78,6 +78,9 @@ class Loop:
         assert len(response.plan.poses) > 0
         for name in counts:
             assert self.client.wait_for_count(name, counts[name] + 1, timeout), name
+        # The planner learns from the same report on its own thread: the next trial's plan
+        # must not race it (once, under load, a plan came before the last report was learned).
+        assert wait_until(lambda: not self.planner._pending, timeout)
         plan = diagnostic_values(self.client.last('plan_status'))
         trial = diagnostic_values(self.client.last('trial_status'))
         t, error, effort = tracking_error_from_msg(self.client.last('reports'), JOINTS)
