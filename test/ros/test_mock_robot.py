@@ -79,7 +79,7 @@ class Loop:
         for name in counts:
             assert self.client.wait_for_count(name, counts[name] + 1, timeout), name
         # The planner learns from the same report on its own thread: the next trial's plan
-        # must not race it (once, under load, a plan came before the last report was learned).
+        # must not race it (the adaptation test failed once under load, as if it had).
         assert wait_until(lambda: not self.planner._pending, timeout)
         plan = diagnostic_values(self.client.last('plan_status'))
         trial = diagnostic_values(self.client.last('trial_status'))
