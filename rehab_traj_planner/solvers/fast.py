@@ -218,8 +218,8 @@ class _Attempt:
             points = [(k, i) for k, a, b in riding
                       for i in inner[(t[inner] >= a) & (t[inner] <= b)]]
             if points:
-                muscles = self.cost.muscles
-                self.kinks = KinkLimits(path, muscles[:, :2], muscles[:, 3] - muscles[:, 2],
+                muscles = problem.muscles
+                self.kinks = KinkLimits(path, muscles.jacobian, muscles.l0 - muscles.offset,
                                         points)
                 sets.append(self.kinks)
         self.limits = Limits(sets)
@@ -400,7 +400,7 @@ def _warm_start(attempt, evaluate):
 
 def _riding(attempt, x):
     """Return the stretches where the path of x rides l = l0 (riding.riding_stretches)."""
-    return riding_stretches(attempt.path, attempt.cost.muscles, x)
+    return riding_stretches(attempt.path, x)
 
 
 def _kinked(problem, breaks, riding, p):
@@ -597,7 +597,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
             _use(solver, fine, COLD_MU)
             x, value, ok, message = solver.solve(fine.anchor)
         solver.joined = None
-        riding = _riding(fine, x) if solver.iterations - begun >= RIDE_ITERATIONS else ()
+        riding = _riding(fine, x) if message == 'joined' else ()
         if riding:
             # Crept along l0: hold those stretches slack (smooth), here and on refined knots.
             held, inside = _kinked(problem, fine.path.breaks, riding, fine.path.full(x))

@@ -16,17 +16,19 @@ RIDE_RUN = 2 * WIDTH      # ... this many (two segments' worth), ride it
 RIDE_INSIDE = 1e-7        # m: held points start this far onto the slack side
 
 
-def riding_stretches(path, muscles, x):
+def riding_stretches(path, x):
     """
     Return (muscle, from, to) of the stretches where the path of x rides l = l0, in s.
 
-    ``muscles`` are the kernel's rows (lever j, d, l0, ...: torque_cost.kernel_model).
     Runs of RIDE_RUN control points or more within RIDE_TOL of l0, less their first
-    and last point (the path leaves l0 there), by the points' Greville abscissae.
+    and last point (the path leaves l0 there), by the points' Greville abscissae;
+    muscles numbered as the problem's enabled ones.
     """
-    if muscles.size == 0:
+    problem = path.problem
+    if not problem.muscles_active:
         return ()
-    stretch = path.full(x) @ muscles[:, :2].T + muscles[:, 2] - muscles[:, 3]   # (points, K)
+    muscles = problem.muscles
+    stretch = muscles.lengths(path.full(x)) - muscles.l0                 # (points, K), m
     t = greville(path.breaks, path.tf)
     out = []
     for k in range(stretch.shape[1]):
