@@ -37,8 +37,7 @@ BASIN = 0.02              # rad: a guess's run this close to an earlier one's en
 LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
 ROUGHNESS = 0.05          # ... and in ROUGH_SPLIT where h^4 |jump of q^(5)| at a knot exceeds
 ROUGH_SPLIT = 2           # ... this share of the reach's mean joint speed (_rough)
-CROSSING_REFINE_DURATION = 1.0  # s; ... and once around l0 crossings from this duration on,
-CROSSING_REFINE_MAX = 16  # ... if there are no more crossings than this
+CROSSING_REFINE_MAX = 16  # ... and once around l0 crossings if there are no more than this
 REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
 REFINE_BINDING = 24       # ... and on the first pass a whole binding stretch of up to 24 segments
@@ -462,8 +461,8 @@ def _refine(attempt, x, solver, first, strays_only=False):
         stretch = binding if (first and np.sum(binding) <= REFINE_BINDING) else False
         seg = np.flatnonzero(junction | stretch)
         crossing = attempt.cost.quadrature.crossings(p)[0] if first else np.empty(0, dtype=int)
-        # Faster reaches meet 1e-5 without; a path that rides l = l0 gains little from it.
-        if path.tf >= CROSSING_REFINE_DURATION and crossing.size <= CROSSING_REFINE_MAX:
+        # A path that rides l = l0 crosses it often and gains little from it.
+        if crossing.size <= CROSSING_REFINE_MAX:
             seg = np.concatenate((seg, crossing))
         seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
         coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES
@@ -471,8 +470,8 @@ def _refine(attempt, x, solver, first, strays_only=False):
         rough = _rough(path, p)
         rough = rough[coarse[rough]]
     around = set(seg.tolist()) | set(strays.tolist())
-    # Only where the plan is re-solved anyway: a plan with no junction (the paper's
-    # reaches) keeps its one solve.
+    # Only where the plan is re-solved anyway: a plan with no junction or crossing (the
+    # paper's normal-arm reaches) keeps its one solve.
     halved = sorted(set(rough.tolist()) - around) if around else []
     if not around and not halved:
         return attempt, x, solver.last[0], True, 'converged'

@@ -322,7 +322,11 @@ def test_where_the_spline_strains_it_is_refined_to_its_double_resolution(seed, c
     # Sweep reaches of 0.4-4.2 s with muscles whose plans were 4.1e-5 to 1.5e-4 above
     # the same problem solved at double resolution until the knots where q^(5) jumps
     # were cut (_rough); within 1e-5 of the better of a warm and a cold finer solve.
-    _, patient, start, goal, duration = sweep_cases(seed, 150)[case]
+    _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
+
+
+def _assert_within_its_double_resolution(patient, start, goal, duration):
+    """Assert the plan is within 1e-5 of the better of two solves at double resolution."""
     problem = reach_problem(patient, start, goal, duration)
     plan = solve_fast(problem)
     segments = 2 * default_segments(problem)
@@ -330,6 +334,40 @@ def test_where_the_spline_strains_it_is_refined_to_its_double_resolution(seed, c
              solve_fast(problem, segments=segments)]
     best = min(f.cost for f in finer if f.converged)
     assert plan.converged and plan.cost == pytest.approx(best, rel=1e-5)
+
+
+@pytest.mark.parametrize('seed, case', [(21, 134), (21, 133)])
+def test_short_reaches_are_refined_around_l0_crossings(seed, case):
+    # Sweep reaches of 0.94 and 0.65 s whose muscles cross l0: 3.5e-4 and 1.8e-5 above
+    # the same problem solved at double resolution while only reaches of 1 s or more
+    # had their crossings refined.
+    _, patient, start, goal, duration = sweep_cases(seed, 150)[case]
+    assert duration < 1.0
+    _assert_within_its_double_resolution(patient, start, goal, duration)
+
+
+# J of the 18 paper reaches by the global-polynomial solver at 40 terms (README,
+# "Reference costs of the 18 paper reaches"), an independent discretisation.
+POLYNOMIAL_COSTS = {
+    'normal': {('S1', 'T1'): 4.0089223088, ('S1', 'T2'): 8.8081472162,
+               ('S1', 'T3'): 14.0127113173, ('S2', 'T1'): 1.8693867103,
+               ('S2', 'T2'): 4.0089223088, ('S2', 'T3'): 8.8081472162,
+               ('S3', 'T1'): 8.7537237882, ('S3', 'T2'): 1.8693867103,
+               ('S3', 'T3'): 4.0089223088},
+    'flexor_tightness': {('S1', 'T1'): 6.7767162914, ('S1', 'T2'): 10.9547022586,
+                         ('S1', 'T3'): 24.8007310898, ('S2', 'T1'): 6.3579567217,
+                         ('S2', 'T2'): 10.0569753122, ('S2', 'T3'): 29.2154656497,
+                         ('S3', 'T1'): 8.8380708230, ('S3', 'T2'): 15.5556989896,
+                         ('S3', 'T3'): 45.0404037708},
+}
+
+
+@pytest.mark.parametrize('patient', [NORMAL, FLEXOR_TIGHTNESS], ids=['normal', 'tightness'])
+def test_the_paper_reaches_keep_their_costs(patient):
+    # Issue 10: J to 1e-6. Tightness S1-T2, S1-T3 and S3-T1 missed it (1.6-3.8e-6 above)
+    # while their l0 crossings were not refined.
+    for (start, goal), cost in POLYNOMIAL_COSTS[patient.name].items():
+        assert solve_fast(problem_of(start, goal, patient)).cost == pytest.approx(cost, rel=1e-6)
 
 
 def test_a_five_second_reach_is_as_accurate_as_a_paper_reach():
