@@ -52,6 +52,7 @@ PROJECT_ITERATIONS = 5    # ... when it pulls an interior-point step back into t
 WARM_MARGIN = 0.002       # ... there and for warm starts, this share inside the radius
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
 RIDE_ITERATIONS = 60      # a first fine solve this long is searched for muscles riding l0
+RIDE_CONVERGED = 20       # ... and one that converged after this many iterations too
 JOINTS = ('shoulder', 'elbow')
 
 
@@ -596,7 +597,10 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
             _use(solver, fine, COLD_MU)
             x, value, ok, message = solver.solve(fine.anchor)
         solver.joined = None
-        riding = _riding(fine, x) if message == 'joined' else ()
+        # A solve that converged slowly may have crept along l0 too: its refined knots
+        # would creep again, so its riding stretches are held as well if that costs no J.
+        slow = ok and solver.iterations - begun >= RIDE_CONVERGED
+        riding = _riding(fine, x) if message == 'joined' or slow else ()
         if riding:
             # Crept along l0: hold those stretches slack (smooth), here and on refined knots.
             held, inside = _kinked(problem, fine.path.breaks, riding, fine.path.full(x))

@@ -11,7 +11,7 @@ at the control points they are j . P_i + d.
 import numpy as np
 from rehab_traj_planner.solvers.spline import greville, WIDTH
 
-RIDE_TOL = 1e-6           # m: control points this close to l0, in runs of at least
+RIDE_TOL = 3e-6           # m: control points this close to l0, in runs of at least
 RIDE_RUN = 2 * WIDTH      # ... this many (two segments' worth), ride it
 RIDE_INSIDE = 1e-7        # m: held points start this far onto the slack side
 

@@ -224,7 +224,7 @@ def test_a_creeping_solve_starts_its_line_searches_near_the_last_step(monkeypatc
     # Each line search had halved 8 times on average from a full step; after JAM_REUSE
     # short steps it starts at 4x the last one.
     _, patient, start, goal, duration = sweep_cases(162, 150)[11]
-    monkeypatch.setattr(fast, 'RIDE_ITERATIONS', 10 ** 6)
+    monkeypatch.setattr(fast, '_riding', lambda attempt, x: ())   # no riding hold
     evaluations = []
     cost = TorqueCost.__call__
     monkeypatch.setattr(TorqueCost, '__call__',
@@ -244,11 +244,30 @@ def _riding_reach(seed=189, case=2):
 def test_a_path_riding_l0_is_held_on_the_slack_side_at_no_higher_cost(monkeypatch):
     problem = _riding_reach()
     held = solve_fast(problem)
-    monkeypatch.setattr(fast, 'RIDE_ITERATIONS', 10 ** 6)
+    monkeypatch.setattr(fast, '_riding', lambda attempt, x: ())   # no riding hold
     crept = solve_fast(problem)
     assert held.converged and crept.converged
     assert held.cost <= crept.cost * (1.0 + 1e-7)
     assert held.iterations < 0.5 * crept.iterations
+
+
+def test_a_slowly_converged_path_riding_l0_is_held_before_its_knots_are_refined(monkeypatch):
+    # Robustness seed 149 #31, an 18.4 s tightness reach: its first fine solve converged
+    # in 20-odd iterations along l0, and each refined solve crept along it again.
+    problem = _riding_reach(149, 31)
+    work = []
+    accumulate = TorqueCost.accumulate
+    monkeypatch.setattr(TorqueCost, 'accumulate',
+                        lambda self, *args: work.append(self.path.segments)
+                        or accumulate(self, *args))
+    held = solve_fast(problem)
+    held_work = sum(work)
+    work.clear()
+    monkeypatch.setattr(fast, 'RIDE_CONVERGED', 10 ** 6)
+    crept = solve_fast(problem)
+    assert held.converged and crept.converged
+    assert held.cost <= crept.cost * (1.0 + 1e-7)
+    assert held_work < 0.6 * sum(work)
 
 
 def test_riding_stretches_are_found_from_the_muscle_lengths():
