@@ -27,6 +27,9 @@ STALLED = 5e-6      # a line search exhausted (J no longer falls by more than it
 #                     about 1e-5 of the optimum (half the one plus the other)
 SHIFTS = (1e-8, 1e-6)      # an indefinite Hessian is shifted by these shares
 #                     of the cost's largest curvature before falling back on Gauss-Newton
+SHIFT_RUN = 10      # after this many shifted interior-point steps in a row cut to SHIFT_CUT
+SHIFT_CUT = 0.25    # ... or less, the shift starts at SHIFT_FLOOR and grows tenfold with
+SHIFT_FLOOR = 1e-5  # ... each such run; it falls tenfold with each full step
 FRACTION = 0.995    # of the distance to the boundary a step may go (slacks, multipliers)
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
 COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold
@@ -71,10 +74,16 @@ def _shifted(band, rhs, shares, scale):
     return None
 
 
-def _direction(cost_terms, sigma_band, rhs):
-    """
-    Newton direction: the exact Hessian, shifted if it is not positive definite.
+_POWERS = tuple(10.0 ** np.arange(-7, 1))
 
+
+def _direction(cost_terms, sigma_band, rhs, shift=0.0):
+    """
+    Return the Newton direction and whether its Hessian had to be shifted.
+
+    The exact Hessian, shifted if it is not positive definite: by the first of
+    SHIFTS that makes it so, or from ``shift`` on (a share of the cost's largest
+    curvature, when steps so shifted were cut again and again; see SHIFT_RUN).
     The shift keeps the curvature of the l = l0 crossings, which Gauss-Newton
     lacks: on a path riding l0, Gauss-Newton steps overshoot the kink and the
     line search cuts them to 1 %. Then Gauss-Newton, then Gauss-Newton damped.
@@ -83,17 +92,20 @@ def _direction(cost_terms, sigma_band, rhs):
     extra = 0.0 if sigma_band is None else sigma_band
     full = hess + extra
     step = _solve_band(full, rhs)
-    if step is None:
-        # Scaled by the cost's own curvature: the barrier's weights on rows pressed
-        # on their bounds reach 1e9 and would freeze every other variable.
-        step = _shifted(full, rhs, SHIFTS, float(np.max(np.abs(hess[BAND]))))
     if step is not None:
-        return step
+        return step, False
+    # Scaled by the cost's own curvature: the barrier's weights on rows pressed
+    # on their bounds reach 1e9 and would freeze every other variable.
+    shares = SHIFTS if shift <= SHIFTS[0] else (shift,) + tuple(
+        p for p in _POWERS if p >= shift)
+    step = _shifted(full, rhs, shares, float(np.max(np.abs(hess[BAND]))))
+    if step is not None:
+        return step, True
     band = gauss_newton() + extra
     step = _solve_band(band, rhs)
-    if step is not None:
-        return step
-    return _shifted(band, rhs, 10.0 ** np.arange(-10, 2), float(np.max(np.abs(band[BAND]))))
+    if step is None:
+        step = _shifted(band, rhs, 10.0 ** np.arange(-10, 2), float(np.max(np.abs(band[BAND]))))
+    return step, True
 
 
 class Solver:
@@ -167,7 +179,7 @@ class Solver:
         for _ in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             self._tick(value)
-            step = _direction(terms, None, -grad)
+            step = _direction(terms, None, -grad)[0]
             if step is None or not math.isfinite(value):
                 return x, value, False, 'no descent direction', None
             slope = float(grad @ step)
@@ -223,6 +235,7 @@ class Solver:
         jam_limit = JAM_LIMIT if not bends else math.inf
         reuse = JAM_REUSE if not bends else math.inf      # (the corridor's took more steps)
         cut, jammed, hopeful, last = False, 0, True, 1.0
+        shift, cuts = 0.0, 0   # the grown shift of indefinite Hessians, its run (SHIFT_RUN)
         for k in range(self.max_iterations):
             value, grad = terms[0], terms[1]
             if k:   # the first iterate was counted by Newton
@@ -233,7 +246,7 @@ class Solver:
             # per-variable fraction to the boundary) leaves it as soon as lambda drops;
             # the primal mu / s^2 would pin it, doubling its slack per step at best.
             sigma, barrier_grad, sigma_band = lim.barrier_terms(grad, s, lam, mu, terms[2])
-            step = _direction(terms, sigma_band, -barrier_grad)
+            step, shifted = _direction(terms, sigma_band, -barrier_grad, shift)
             if step is None or not math.isfinite(value):
                 return x, value, False, 'no descent direction'
             ds = -lim.direction(step)
@@ -290,6 +303,15 @@ class Solver:
             if self.joined is not None and self.joined(x):
                 return x, terms[0], False, 'joined'
             jammed = jammed + 1 if alpha < JAMMED else 0
+            # Shifted steps cut again and again: too little shift for the negative curvature.
+            if shifted and alpha <= SHIFT_CUT:
+                cuts += 1
+                if cuts >= SHIFT_RUN:
+                    shift, cuts = max(10.0 * shift, SHIFT_FLOOR), 0
+            else:
+                cuts = 0
+                if alpha == 1.0:
+                    shift *= 0.1
             if 0 < jammed < jam_limit:
                 # Short steps: the iterate left the central path; aim the barrier at a
                 # tenth of the mean complementarity again, which spreads the slacks.

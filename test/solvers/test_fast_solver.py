@@ -10,7 +10,7 @@ from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL, patient_f
 from rehab_traj_planner.model.postures import POSTURES, TABLE5_DURATIONS
 from rehab_traj_planner.paper.bench import sweep_cases
 from rehab_traj_planner.planning import reach_problem
-from rehab_traj_planner.solvers import fast
+from rehab_traj_planner.solvers import fast, interior
 from rehab_traj_planner.solvers.fast import COARSE_ITERATIONS, default_segments, LOCATE_TOL, \
     solve_fast
 from rehab_traj_planner.solvers.interior import Solver
@@ -251,23 +251,37 @@ def test_a_path_riding_l0_is_held_on_the_slack_side_at_no_higher_cost(monkeypatc
     assert held.iterations < 0.5 * crept.iterations
 
 
-def test_a_slowly_converged_path_riding_l0_is_held_before_its_knots_are_refined(monkeypatch):
+@pytest.mark.parametrize('module, rule, seed, case, share', [
     # Robustness seed 149 #31, an 18.4 s tightness reach: its first fine solve converged
     # in 20-odd iterations along l0, and each refined solve crept along it again.
-    problem = _riding_reach(149, 31)
+    (fast, 'RIDE_CONVERGED', 149, 31, 0.6),
+    # Seed 261 #74, a 14.7 s random-profile reach: its exact Hessian is indefinite at
+    # nearly every step of its first fine solve, and the steps shifted by 1e-6 of the
+    # largest curvature were cut to 1/4-1/8 for 90 iterations (the shift now grows).
+    (interior, 'SHIFT_RUN', 261, 74, 0.5),
+], ids=['slow-solve-riding-l0-held', 'shift-grows'])
+def test_a_rule_against_creeping_cuts_the_work_at_no_higher_cost(
+        monkeypatch, module, rule, seed, case, share):
+    (plan, work), (crept, crept_work) = _with_and_without(
+        monkeypatch, _riding_reach(seed, case), module, rule)
+    assert plan.converged and crept.converged
+    assert plan.cost <= crept.cost * (1.0 + 1e-7)
+    assert work < share * crept_work
+
+
+def _with_and_without(monkeypatch, problem, module, rule):
+    """Plan with a rule and with its trigger never reached: (plan, work) of each."""
     work = []
     accumulate = TorqueCost.accumulate
     monkeypatch.setattr(TorqueCost, 'accumulate',
                         lambda self, *args: work.append(self.path.segments)
                         or accumulate(self, *args))
-    held = solve_fast(problem)
-    held_work = sum(work)
-    work.clear()
-    monkeypatch.setattr(fast, 'RIDE_CONVERGED', 10 ** 6)
-    crept = solve_fast(problem)
-    assert held.converged and crept.converged
-    assert held.cost <= crept.cost * (1.0 + 1e-7)
-    assert held_work < 0.6 * sum(work)
+    out = []
+    for trigger in (getattr(module, rule), 10 ** 6):
+        monkeypatch.setattr(module, rule, trigger)
+        work.clear()
+        out.append((solve_fast(problem), sum(work)))   # segment passes: machine-free work
+    return out
 
 
 def test_riding_stretches_are_found_from_the_muscle_lengths():
