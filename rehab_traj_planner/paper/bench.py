@@ -178,17 +178,32 @@ def resolution_gaps(problem, plan):
     return min(gaps), gaps[0] if warm.converged else gaps[1]
 
 
-def run_sweep(seed, count):
-    """Plan every sweep request with plan_reach at 100 Hz; print the table; return targets met."""
+def _timed_plan(start, goal, duration, patient, repeats, clock=time.perf_counter):
+    """Plan ``repeats`` times; return the plan (None if refused), its message, the least s."""
+    least = math.inf
+    for _ in range(repeats):
+        began = clock()
+        try:
+            plan, message = plan_reach(start, goal, duration, patient), ''
+        except PlanningError as err:
+            plan, message = None, str(err)
+        least = min(least, clock() - began)
+        if plan is None:
+            break
+    return plan, message, least
+
+
+def run_sweep(seed, count, repeats=1):
+    """
+    Plan every sweep request with plan_reach at 100 Hz; print the table; return targets met.
+
+    Each request is timed ``repeats`` times and its least time kept: on a machine whose
+    speed drifts, two versions of the code compare better so.
+    """
     rows = []
     for kind, patient, start, goal, duration in sweep_cases(seed, count):
-        began = time.perf_counter()
-        try:
-            plan = plan_reach(start, goal, duration, patient)
-            outcome, message = 'ok', ''
-        except PlanningError as err:
-            plan, outcome, message = None, 'refused', str(err)
-        seconds = time.perf_counter() - began
+        plan, message, seconds = _timed_plan(start, goal, duration, patient, repeats)
+        outcome = 'ok' if plan is not None else 'refused'
         fastest = float(np.max(np.abs(goal - start) / patient.max_joint_velocity))
         gap = warm_gap = math.nan
         if plan is not None:
@@ -205,7 +220,9 @@ def run_sweep(seed, count):
         if outcome != 'ok' and not infeasible:
             print(f'  DEFECT: feasible request refused: {kind} {np.degrees(start).round(2)} -> '
                   f'{np.degrees(goal).round(2)} deg, {duration:.3f} s: {message}', flush=True)
-    print(f'random sweep, seed {seed}, {count} requests (plan_reach at 100 Hz, all checks):')
+    timing = f', least of {repeats}' if repeats > 1 else ''
+    print(f'random sweep, seed {seed}, {count} requests (plan_reach at 100 Hz, all checks'
+          f'{timing}):')
     print(f'{"profile":<17}{"duration s":<12}{"feasible":>9}{"converged":>10}{"refused":>8}'
           f'{"p50 ms":>8}{"p99 ms":>8}{"slowest":>9}{"gap J":>9}{">0.25 s":>8}')
     for kind in ('normal', 'flexor_tightness', 'random'):
@@ -318,12 +335,14 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=10, help='seed of the random sweep')
     parser.add_argument('--cases', type=int, default=150, help='requests in the random sweep')
     parser.add_argument('--no-sweep', action='store_true', help='skip the random sweep')
+    parser.add_argument('--sweep-repeats', type=int, default=1,
+                        help='time each sweep request this many times, keep the least')
     parser.add_argument('--corridor-cases', type=int, default=60,
                         help='random reaches with a hand corridor (0: none)')
     args = parser.parse_args(argv)
     _, ok = run_solvers(args.repeats, not args.no_gradient)
     if not args.no_sweep:
-        ok &= run_sweep(args.seed, args.cases)[1]
+        ok &= run_sweep(args.seed, args.cases, max(1, args.sweep_repeats))[1]
     if args.corridor_cases > 0:
         ok &= run_corridor_sweep(args.seed, args.corridor_cases)
     if not args.no_ros:
