@@ -326,6 +326,14 @@ def _print_band(kind, label, band):
           f'{gap:9.1e}{late:>8}', flush=True)
 
 
+def _positive_int(text):
+    """Parse a count of at least 1 for argparse."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'must be at least 1, got {value}')
+    return value
+
+
 def main(argv=None):
     """Run the benchmark; exit non-zero when a target is missed."""
     parser = argparse.ArgumentParser(prog='python -m rehab_traj_planner.paper.bench')
@@ -335,14 +343,14 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=10, help='seed of the random sweep')
     parser.add_argument('--cases', type=int, default=150, help='requests in the random sweep')
     parser.add_argument('--no-sweep', action='store_true', help='skip the random sweep')
-    parser.add_argument('--sweep-repeats', type=int, default=1,
+    parser.add_argument('--sweep-repeats', type=_positive_int, default=1,
                         help='time each sweep request this many times, keep the least')
     parser.add_argument('--corridor-cases', type=int, default=60,
                         help='random reaches with a hand corridor (0: none)')
     args = parser.parse_args(argv)
     _, ok = run_solvers(args.repeats, not args.no_gradient)
     if not args.no_sweep:
-        ok &= run_sweep(args.seed, args.cases, max(1, args.sweep_repeats))[1]
+        ok &= run_sweep(args.seed, args.cases, args.sweep_repeats)[1]
     if args.corridor_cases > 0:
         ok &= run_corridor_sweep(args.seed, args.corridor_cases)
     if not args.no_ros:

@@ -403,6 +403,11 @@ def _riding(attempt, x):
     return riding_stretches(attempt.path, x)
 
 
+def _grow_riding(attempt, x):
+    """Join the stretches where the solution x on an attempt's knots rides l0 to its held ones."""
+    attempt.riding = merged(attempt.riding + _riding(attempt, x))
+
+
 def _kinked(problem, breaks, riding, p):
     """
     Return an attempt on these knots and control points p placed strictly inside it.
@@ -488,7 +493,7 @@ def _refine(attempt, x, solver, first, strays_only=False):
     _use(solver, refined, WARM_MU)
     x, value, ok, message = solver.solve(start)
     if refined.riding:
-        refined.riding = merged(refined.riding + _riding(refined, x))
+        _grow_riding(refined, x)
     return refined, x, value, ok, message
 
 
@@ -610,7 +615,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
                 if solved[2] and (not ok or solved[1] <= value):
                     fine, (x, value, ok, message) = held, solved
                     # Found early, the stretches grow as the held solve converges.
-                    fine.riding = merged(riding + _riding(fine, x))
+                    _grow_riding(fine, x)
                 else:
                     _use(solver, fine, WARM_MU)
         known, reached = x, solver.tol     # the latest solution on fine's knots, its tol

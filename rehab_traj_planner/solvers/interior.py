@@ -97,7 +97,7 @@ def _direction(cost_terms, sigma_band, rhs, shift=0.0):
     # Scaled by the cost's own curvature: the barrier's weights on rows pressed
     # on their bounds reach 1e9 and would freeze every other variable.
     shares = SHIFTS if shift <= SHIFTS[0] else (shift,) + tuple(
-        p for p in _POWERS if p >= shift)
+        p for p in _POWERS if p > shift)
     step = _shifted(full, rhs, shares, float(np.max(np.abs(hess[BAND]))))
     if step is not None:
         return step, True

@@ -3,6 +3,7 @@
 import itertools
 
 import numpy as np
+import pytest
 from rehab_traj_planner.model.patient import NORMAL
 from rehab_traj_planner.model.postures import POSTURES
 from rehab_traj_planner.paper import bench
@@ -30,3 +31,9 @@ def test_a_refused_request_is_timed_once():
                                                NORMAL, 3, clock)
     assert plan is None and 'speed limit' in message
     assert seconds == 3.0
+
+
+def test_a_sweep_timed_fewer_than_once_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(['--sweep-repeats', '0', '--no-gradient', '--no-ros', '--no-sweep'])
+    assert 'must be at least 1, got 0' in capsys.readouterr().err
