@@ -16,13 +16,14 @@ import time
 
 import numpy as np
 from rehab_traj_planner.model.kinematics import line_offset, UnreachableError
+from rehab_traj_planner.solvers import refinement
 from rehab_traj_planner.solvers.interior import COLD_MU, DeadlineReached, Solver
 from rehab_traj_planner.solvers.limits import box, CorridorLimits, KinkLimits, Limits, \
     LinearLimits
 from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
     minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
 from rehab_traj_planner.solvers.riding import merged, onto_slack_side, riding_stretches
-from rehab_traj_planner.solvers.spline import BAND, DEGREE, greville, inserted, \
+from rehab_traj_planner.solvers.spline import BAND, greville, inserted, \
     interpolate, QuinticPath, split, uniform, WIDTH
 from rehab_traj_planner.solvers.torque_cost import TorqueCost
 
@@ -34,14 +35,11 @@ COARSENING = 8            # ... ranked on a knot vector this many times coarser
 CORRIDOR_COARSENING = 4   # ... or this many with a corridor, its rows' check times
 COARSE_ITERATIONS = 30    # ... with at most this many iterations per phase each
 BASIN = 0.02              # rad: a guess's run this close to an earlier one's end joins it
-LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
-ROUGHNESS = 0.05          # ... and in ROUGH_SPLIT where h^4 |jump of q^(5)| at a knot exceeds
-ROUGH_SPLIT = 2           # ... this share of the reach's mean joint speed (_rough)
-CROSSING_REFINE_MAX = 16  # ... and once around l0 crossings if there are no more than this
-REFINE_PASSES = 2         # ... re-detected after each re-solve, this many times at most
+REFINE_PASSES = 2         # knots cut where the plan needs them (solvers.refinement),
+#                           re-detected after each re-solve, this many times at most,
+EXTRA_PASSES = 2          # ... then up to this many more, each a level deeper, while the
+REFINE_CHANGE = 1e-4      # ... last pass moved J by over this share
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
-REFINE_BINDING = 24       # ... and on the first pass a whole binding stretch of up to 24 segments
-BINDING_SLACK = 1e-4      # a row with less slack than this binds (its junctions are refined)
 END_GRADING = 12          # times the end segments may be cut for a reach near its speed bound
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
 STRAY_SAMPLES = 33        # corridor samples per segment checked after a solve
@@ -178,7 +176,7 @@ def _speed_breaks(problem, segments):
 
     A reach needs tf > |qf - q0| / vmax (the time-optimal bound); a spline at
     rest at both ends covers at most vmax (tf - lost), with lost ~ h/5 per end.
-    Close to that bound the end segments are cut in LOCAL_SPLIT, up to
+    Close to that bound the end segments are cut in refinement.LOCAL_SPLIT, up to
     END_GRADING times, where the path speeds up to its limit.
     """
     breaks = uniform(segments)
@@ -192,7 +190,7 @@ def _speed_breaks(problem, segments):
     zero = problem.boundary_acceleration == 'zero'
     for cuts in range(END_GRADING + 1):
         if cuts:
-            breaks = split(breaks, {0, len(breaks) - 2}, LOCAL_SPLIT)
+            breaks = split(breaks, {0, len(breaks) - 2}, refinement.LOCAL_SPLIT)
         capacity = np.sum(_cruise_steps(QuinticPath(problem, breaks, zero)))   # s per rad/s
         if np.all(need < capacity * (1.0 - 1e-6)):
             return breaks
@@ -442,54 +440,32 @@ def _strays(attempt, x):
     return np.flatnonzero(stray > problem.hand_corridor + CORRIDOR_SLACK)
 
 
-def _refine(attempt, x, solver, first, strays_only=False):
+def _refine(attempt, x, solver, strays_only=False, **where):
     """
-    Cut the segments around l = l0 crossings and limit junctions into LOCAL_SPLIT; re-solve.
+    Cut the plan's knots where it needs them (refinement.cuts, with ``where``); re-solve.
 
-    Where a muscle crosses l0 the optimum's third derivative jumps, and where a
-    limit starts or stops binding the path's smoothness drops too; a C4 spline
-    with uniform knots resolves these only at about h^2. Segments where the
-    spline strains elsewhere (_rough) are cut too. The current spline is
-    exactly representable on the new knots: knot insertion gives the warm
-    start. Crossings count on the ``first`` pass only. Segments where the
-    hand leaves the corridor between its check times are cut on every pass
-    (only they with ``strays_only``), however fine they are already.
+    The current spline is exactly representable on the new knots: knot
+    insertion gives the warm start. Segments where the hand leaves the corridor
+    between its check times are cut on every pass (only they with
+    ``strays_only``), however fine they are.
     """
     path = attempt.path
     p = path.full(x)
     strays = _strays(attempt, x)
-    seg = rough = np.empty(0, dtype=int)
+    around, halved = set(strays.tolist()), []
     if not strays_only:
-        binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
-        junction = binding != np.roll(binding, 1)
-        junction[0] = False
-        junction |= np.roll(junction, -1)
-        stretch = binding if (first and np.sum(binding) <= REFINE_BINDING) else False
-        seg = np.flatnonzero(junction | stretch)
-        crossing = attempt.cost.quadrature.crossings(p)[0] if first else np.empty(0, dtype=int)
-        # A path that rides l = l0 crosses it often and gains little from it.
-        if crossing.size <= CROSSING_REFINE_MAX:
-            seg = np.concatenate((seg, crossing))
-        seg = np.clip(np.concatenate((seg - 1, seg, seg + 1)), 0, path.segments - 1)
-        coarse = path.h > 1.01 * path.h.max() / LOCAL_SPLIT ** REFINE_PASSES
-        seg = seg[coarse[seg]]
-        rough = _rough(path, p)
-        rough = rough[coarse[rough]]
-    around = set(seg.tolist()) | set(strays.tolist())
-    # Only where the plan is re-solved anyway: a plan with no junction or crossing (the
-    # paper's normal-arm reaches) keeps its one solve.
-    halved = sorted(set(rough.tolist()) - around) if around else []
+        ours = solver.multiplied is attempt.limits
+        around, halved = refinement.cuts(attempt, x, solver.multipliers if ours else None,
+                                         solver.last[0], around, **where)
     if not around and not halved:
         return attempt, x, solver.last[0], True, 'converged'
-    breaks = split(path.breaks, around, LOCAL_SPLIT)
-    if halved:
-        # The strained segments' indices on the new breaks, each cut in ROUGH_SPLIT.
-        extra = np.zeros(path.segments, dtype=int)
-        extra[list(around)] = LOCAL_SPLIT - 1
-        moved = np.cumsum(extra) - extra + np.arange(path.segments)
-        breaks = split(breaks, set(moved[halved].tolist()), ROUGH_SPLIT)
-    refined, start = _kinked(path.problem, breaks, attempt.riding,
-                             inserted(path.breaks, breaks, p))
+    breaks = refinement.refined_breaks(path, around, halved)
+    try:
+        refined, start = _kinked(path.problem, breaks, attempt.riding,
+                                 inserted(path.breaks, breaks, p))
+    except InfeasibleError:
+        # No strictly feasible start on the refined knots: the plan stays on these.
+        return attempt, x, solver.last[0], True, 'converged'
     _use(solver, refined, WARM_MU)
     x, value, ok, message = solver.solve(start)
     if refined.riding:
@@ -501,29 +477,6 @@ def _use(solver, attempt, mu_start):
     """Point the solver at an attempt's cost and limits, from a barrier weight mu_start."""
     solver.cost, solver.limits, solver.mu_start = attempt.cost, attempt.limits, mu_start
     solver.project = _projection(attempt)
-
-
-def _rough(path, p):
-    """
-    Return the segments beside knots where the spline strains to follow the optimum.
-
-    q^(5) is constant on each segment of a quintic spline; where it jumps at a
-    knot, h^4 |jump| estimates the velocity error of the spline near it (what a
-    finer knot vector adds there). Segments beside knots where that exceeds
-    ROUGHNESS x the reach's mean joint speed are returned. Cut in two where a
-    plan is refined anyway, they bring plans over 1e-5 of their double
-    resolution on sweep seeds 10, 11, 21, 33 and 40 from 68 of 577 to 27
-    (cut in every plan: 22, but the paper's reaches then take two solves).
-    """
-    c = path.polynomials(p, 1)[0]
-    fifth = 120.0 * c[:, DEGREE, :] / path.h[:, None] ** DEGREE     # rad/s^5, per segment
-    h = np.minimum(path.h[1:], path.h[:-1])
-    at_knot = np.max(h[:, None] ** 4 * np.abs(np.diff(fifth, axis=0)), axis=1)
-    strain = np.zeros(path.segments)
-    strain[1:] = at_knot
-    strain[:-1] = np.maximum(strain[:-1], at_knot)
-    speed = max(float(np.max(np.abs(p[-1] - p[0]))) / path.tf, 1e-3)
-    return np.flatnonzero(strain > ROUGHNESS * speed)
 
 
 def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline=None,
@@ -619,13 +572,21 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
                 else:
                     _use(solver, fine, WARM_MU)
         known, reached = x, solver.tol     # the latest solution on fine's knots, its tol
-        for k in range(REFINE_PASSES):
-            if not ok:
+        # A reach near its limits resolves its junctions slowly: more passes while J moves
+        # (and its crossings again where they alone move it).
+        change, unrefined = math.inf, fine.path.breaks
+        for k in range(REFINE_PASSES + EXTRA_PASSES):
+            moving = change > REFINE_CHANGE * abs(value)
+            if not ok or (k >= REFINE_PASSES and not moving):
                 break
             if k == REFINE_PASSES - 1:
                 solver.tol, solver.locating = tol, False
             before = fine
-            fine, *solved = _refine(fine, x, solver, k == 0)
+            again = 'unbound' if moving else False
+            fine, *solved = _refine(fine, x, solver, stretch=k == 0,
+                                    crossings=True if k == 0 else again,
+                                    depth=max(REFINE_PASSES, k + 1), unrefined=unrefined,
+                                    deepest=REFINE_PASSES + EXTRA_PASSES)
             if fine is before:
                 break
             if not solved[2]:
@@ -633,6 +594,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
                 fine = before
                 _use(solver, fine, WARM_MU)
                 break
+            change = abs(solved[1] - value)
             x, value, ok, message = solved
             known, reached = x, solver.tol
         if ok and reached > tol:
@@ -642,7 +604,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
             if not ok:
                 break
             before = fine
-            fine, x, value, ok, message = _refine(fine, x, solver, False, strays_only=True)
+            fine, x, value, ok, message = _refine(fine, x, solver, strays_only=True)
             known = x
             if fine is before:
                 break

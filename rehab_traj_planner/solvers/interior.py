@@ -122,6 +122,8 @@ class Solver:
         self.joined = None         # optional x -> bool: stop, this run joins a known solution
         self.project = None        # optional x -> x or None: back inside the curved rows
         self._known = None         # (cost, x, terms) where the last solve converged
+        self.multipliers = None    # of the rows at the last iterate (None: Newton only)
+        self.multiplied = None     # ... of these limits
 
     def _tick(self, value):
         self.history.append({'iteration': self.iterations, 'cost': value})
@@ -154,6 +156,7 @@ class Solver:
 
     def solve(self, x):
         """Minimise from a strictly feasible x; return x, J, ok, message."""
+        self.multipliers, self.multiplied = None, self.limits
         x, value, ok, message, inside = self._newton(x)
         if inside is not None:
             x, value, ok, message = self._interior(*inside)
@@ -228,7 +231,7 @@ class Solver:
         mu_final = self.tol * scale     # the barrier's share of J at the end: tol
         mu = max(self.mu_start * scale, mu_final)
         s, log_s = lim.slack_barrier(x)
-        lam = mu / s
+        lam = self.multipliers = mu / s
         # Without curved rows a long run of short steps is the per-variable clip jamming,
         # which re-centring does not undo; the corridor's curved edge needs re-centring.
         bends = bool(np.any(curved))
@@ -296,7 +299,7 @@ class Solver:
                         self._known = (self.cost, x, terms)
                         return x, value, True, 'converged'
                     return x, value, False, 'line search failed'
-            lam = _dual_step(mu, s, lam, sigma, ds)
+            lam = self.multipliers = _dual_step(mu, s, lam, sigma, ds)
             x, s, log_s, cut, last = trial, s_trial, barrier, alpha < longest, alpha
             hopeful = not cut
             terms = candidate if candidate[1] is not None else self.cost(x)

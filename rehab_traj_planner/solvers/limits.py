@@ -114,6 +114,8 @@ class LinearLimits(_Rows):
         bound = np.array([[[upper[j], lower[j]], [speed[j], -speed[j]]] for j in range(2)])
         rows = _linear_rows(path.count, path.fixed, tuple(np.isfinite(bound).ravel()))
         self.cols, self.segment = rows.cols, rows.segment
+        self.group, self.point, self.sign = rows.bound, rows.point, rows.sign
+        self.path = path
         self.simple, self.simple_var, self.simple_sign = rows.simple, rows.simple_var, \
             rows.simple_sign
         # Velocity rows: s_j of these knots, for a unit duration, then by 1 / duration.
@@ -123,6 +125,7 @@ class LinearLimits(_Rows):
         factor[rows.speed] = knot_scale[rows.speed_point] * scale
         self.coefs = rows.coefs * factor[:, None]
         bounds = bound.ravel()[rows.bound]
+        self.limit = rows.sign * bounds        # each row's own limit, signed (hull_gaps)
         # Rows with a fixed start or goal point: its term moves to the bound.
         ends = np.stack((problem.start, problem.goal), axis=1)[rows.end_joint]      # (E, 2)
         bounds[rows.ends] -= scale * np.sum(
@@ -132,6 +135,28 @@ class LinearLimits(_Rows):
     def slack(self, x):
         """Return b - G x."""
         return self.bounds - self.direction(x)
+
+    def hull_gaps(self, x, rows, slack):
+        """
+        Return for these rows how far each one's control point lies beyond the path, and where.
+
+        Position rows: sign (P_i - q(xi_i)) at the point's Greville abscissa xi_i;
+        speed rows: sign (V_i - qd(xi_i)) at the velocity spline's (s). Where the path
+        touches a limit, this is what the convex hull keeps it from. ``slack`` is
+        self.slack(x).
+        """
+        path, group = self.path, self.group[rows]
+        speed, joint = (group >> 1) & 1, group >> 2      # (joint, position or velocity, side)
+        t, i = path.knots, self.point[rows]
+        place = np.where(speed, (t[i + 2] + t[i + 3] + t[i + 4] + t[i + 5]) / 4.0,
+                         (t[i + 1] + t[i + 2] + t[i + 3] + t[i + 4] + t[i + 5]) / 5.0)
+        seg = np.minimum(np.searchsorted(path.starts, place, side='right') - 1,
+                         path.segments - 1)
+        position, velocity = path.basis(seg, (place - path.starts[seg]) / path.h[seg], 2)
+        basis = np.where(speed[:, None] == 1, velocity, position)
+        local = path.full(x)[seg[:, None] + np.arange(DEGREE + 1), joint[:, None]]
+        curve = np.einsum('na,na->n', basis, local)
+        return self.limit[rows] - slack[rows] - self.sign[rows] * curve, place
 
 
 class CorridorLimits(_Rows):
@@ -342,6 +367,21 @@ class Limits:
     def add_weighted(self, band, sigma):
         for part, v in zip(self.sets, self._split(sigma)):
             part.add_weighted(band, v)
+
+    def hull_costs(self, x, multipliers, tol):
+        """
+        Return lambda times the hull gap of each binding linear row (slack below tol), and where.
+
+        To first order, the J the row's convex hull holds up (LinearLimits.hull_gaps);
+        a row with more slack has a multiplier of about mu / slack, negligible.
+        """
+        for part, rows in zip(self.sets, self._slices):
+            if isinstance(part, LinearLimits):
+                slack = part.slack(x)
+                tight = np.flatnonzero(slack < tol)
+                gap, place = part.hull_gaps(x, tight, slack)
+                return multipliers[rows][tight] * np.maximum(gap, 0.0), place
+        return np.zeros(0), np.zeros(0)
 
     def binding(self, x, segments, tol=1e-6):
         """Return a bool per segment: some row there has slack below tol (it binds)."""

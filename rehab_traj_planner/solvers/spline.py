@@ -120,6 +120,11 @@ class QuinticPath:
         self._ends[:self.fixed] = problem.start
         self._ends[self.count - self.fixed:] = problem.goal
 
+    @functools.cached_property
+    def knots(self):
+        """Return the clamped knot vector, s."""
+        return knots(self.breaks, self.tf)
+
     @property
     def free(self):
         """Return the number of free control points per joint."""

@@ -208,6 +208,34 @@ def test_a_refined_solve_that_fails_leaves_the_plan_on_the_knots_before(monkeypa
     assert kept.evaluate(0.5 * problem.duration)[0].shape == (1, 2)
 
 
+def test_refined_knots_with_no_feasible_start_leave_the_plan_on_the_knots_before(monkeypatch):
+    # Where no strictly feasible start can be made on the refined knots (the anchor's
+    # guesses do not fit them either), the plan is finished on the knots before.
+    problem = _slow(('S2', 'T2'), 4.0)
+    plan = solve_fast(problem)
+    kinked = fast._kinked
+
+    def no_start(problem, breaks, riding, p):
+        if len(breaks) - 1 > default_segments(problem) // fast.COARSENING * fast.COARSENING:
+            raise fast.InfeasibleError('no path found')
+        return kinked(problem, breaks, riding, p)
+    monkeypatch.setattr(fast, '_kinked', no_start)
+    kept = solve_fast(problem)
+    assert kept.converged and plan.cost <= kept.cost <= plan.cost * (1.0 + 1e-4)
+
+
+def test_a_sweep_reach_at_its_speed_bound_is_planned():
+    # Seed 221 #26: 0.164 s at 0.99999 of its time-optimal bound, its end segments
+    # graded down to 6e-7 s. Cut further, clipping its points a hair inside the box moved
+    # its velocity by 6 rad/s, and no guess fitted the knots: "no path found".
+    _, patient, start, goal, duration = sweep_cases(221, 150)[26]
+    problem = reach_problem(patient, start, goal, duration)
+    plan = solve_fast(problem)
+    assert plan.converged
+    t = np.linspace(0.0, duration, 2001)
+    assert np.all(np.abs(plan.evaluate(t)[1]) <= patient.max_joint_velocity * (1.0 + 1e-9))
+
+
 @pytest.mark.parametrize('seed, case', [(10, 16), (10, 19)])
 def test_the_last_solve_of_a_plan_is_at_its_tolerance(monkeypatch, seed, case):
     # Sweep reaches whose second refinement pass finds nothing to cut: they had ended
@@ -247,7 +275,8 @@ def test_a_path_riding_l0_is_held_on_the_slack_side_at_no_higher_cost(monkeypatc
     monkeypatch.setattr(fast, '_riding', lambda attempt, x: ())   # no riding hold
     crept = solve_fast(problem)
     assert held.converged and crept.converged
-    assert held.cost <= crept.cost * (1.0 + 1e-7)
+    # Held slack, the path gives up the l0 crossings it would ride: 1.2e-7 of J here.
+    assert held.cost <= crept.cost * (1.0 + 1e-6)
     assert held.iterations < 0.5 * crept.iterations
 
 
@@ -265,7 +294,7 @@ def test_a_rule_against_creeping_cuts_the_work_at_no_higher_cost(
     (plan, work), (crept, crept_work) = _with_and_without(
         monkeypatch, _riding_reach(seed, case), module, rule)
     assert plan.converged and crept.converged
-    assert plan.cost <= crept.cost * (1.0 + 1e-7)
+    assert plan.cost <= crept.cost * (1.0 + 1e-6)      # held slack: 4.2e-7 on 149 #31
     assert work < share * crept_work
 
 
@@ -354,7 +383,7 @@ def test_slow_tightness_reaches_converge_to_the_optimum(reach, scale):
 def test_where_the_spline_strains_it_is_refined_to_its_double_resolution(seed, case):
     # Sweep reaches of 0.4-4.2 s with muscles whose plans were 4.1e-5 to 1.5e-4 above
     # the same problem solved at double resolution until the knots where q^(5) jumps
-    # were cut (_rough); within 1e-5 of the better of a warm and a cold finer solve.
+    # were cut (refinement.rough); within 1e-5 of the better of a warm and a cold finer solve.
     _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
 
 
@@ -377,6 +406,18 @@ def test_short_reaches_are_refined_around_l0_crossings(seed, case):
     _, patient, start, goal, duration = sweep_cases(seed, 150)[case]
     assert duration < 1.0
     _assert_within_its_double_resolution(patient, start, goal, duration)
+
+
+@pytest.mark.parametrize('seed, case', [(11, 63), (10, 110), (10, 28), (11, 58)])
+def test_reaches_at_their_limits_are_refined_until_their_cost_settles(seed, case):
+    # Sweep reaches whose plans were 1.4e-5 to 3.5e-4 from the same problem at double
+    # resolution with two refinement passes: a 0.32 s reach at both joints' speed limits
+    # (needs the extra passes), a 0.17 s one at 0.99 of its speed bound (its double
+    # resolution's graded ends were never cut), a 1.9 s one whose shoulder touches its
+    # range inside the elbow's binding stretch (no junction: the touching row's convex
+    # hull held J up by 2.9e-5), and a 14 s tightness reach whose crossings moved on the
+    # second pass.
+    _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
 
 
 # J of the 18 paper reaches by the global-polynomial solver at 40 terms (README,

@@ -398,3 +398,36 @@ def test_limit_rows_scatter_g_transpose_sigma_g_as_a_dense_product_does(weights)
     y, dx = rng.normal(size=len(limits)), rng.normal(size=x.size)
     assert np.allclose(limits.transpose(y), dense.T @ y)
     assert np.allclose(limits.direction(dx), dense @ dx)
+
+
+@pytest.mark.parametrize('zero_acceleration', [False, True], ids=['free', 'zero'])
+def test_hull_gaps_are_how_far_each_control_point_lies_beyond_the_path(zero_acceleration):
+    """From scipy's B-spline of q and of dq/dt, at the Greville abscissae of each."""
+    from rehab_traj_planner.solvers.spline import knots
+    from scipy.interpolate import BSpline
+    problem = problem_for(NORMAL, POSTURES['S1'], POSTURES['T2'], 1.7, max_excursion=0.3)
+    breaks = split(uniform(7), {0, 3, 6}, 4)
+    path = QuinticPath(problem, breaks, zero_acceleration)
+    rng = np.random.default_rng(11)
+    x = path.free_of(np.linspace(problem.start, problem.goal, path.count)) \
+        + rng.normal(0.0, 0.2, 2 * path.free)
+    p = path.full(x)
+    t = knots(breaks, problem.duration)
+    position = BSpline(t, p, 5)
+    velocity = position.derivative()
+    v, tv = velocity.c[:path.count - 1], velocity.t
+    fixed, count = path.fixed, path.count
+    expected, where = [], []
+    for j in range(2):            # the rows' order, as the polygon test above lays it out
+        points = np.arange(fixed, count - fixed)
+        speeds = np.arange(fixed - 1, count - fixed)
+        at_point = np.array([t[i + 1:i + 6].mean() for i in points])
+        at_speed = np.array([tv[i + 1:i + 5].mean() for i in speeds])
+        gap = p[points, j] - position(at_point)[:, j]
+        speed_gap = v[speeds, j] - velocity(at_speed)[:, j]
+        expected += [gap, -gap, speed_gap, -speed_gap]
+        where += [at_point, at_point, at_speed, at_speed]
+    rows = LinearLimits(path)
+    gaps, places = rows.hull_gaps(x, np.arange(len(rows)), rows.slack(x))
+    np.testing.assert_allclose(places, np.concatenate(where), rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(gaps, np.concatenate(expected), rtol=0.0, atol=1e-9)
