@@ -13,7 +13,7 @@ import types
 import numpy as np
 from rehab_traj_planner.model.kinematics import hand_mirror, start_goal_line
 from rehab_traj_planner.solvers import _interior_kernel, _limits_kernel
-from rehab_traj_planner.solvers.spline import DEGREE, LOCAL, velocity_scale
+from rehab_traj_planner.solvers.spline import DEGREE, greville, LOCAL, velocity_scale
 
 CORRIDOR_CHECKS = 8       # corridor check times per segment
 ROW_WIDTH = 2             # a linear row touches two neighbouring control points at most (V_j;
@@ -141,22 +141,20 @@ class LinearLimits(_Rows):
         Return for these rows how far each one's control point lies beyond the path, and where.
 
         Position rows: sign (P_i - q(xi_i)) at the point's Greville abscissa xi_i;
-        speed rows: sign (V_i - qd(xi_i)) at the velocity spline's (s). Where the path
+        speed rows: sign (V_i - qd(xi_i)) at the velocity spline's. Where the path
         touches a limit, this is what the convex hull keeps it from. ``slack`` is
-        self.slack(x).
+        self.slack(x); where: the segment of each xi_i.
         """
         path, group = self.path, self.group[rows]
         speed, joint = (group >> 1) & 1, group >> 2      # (joint, position or velocity, side)
         t, i = path.knots, self.point[rows]
         place = np.where(speed, (t[i + 2] + t[i + 3] + t[i + 4] + t[i + 5]) / 4.0,
-                         (t[i + 1] + t[i + 2] + t[i + 3] + t[i + 4] + t[i + 5]) / 5.0)
-        seg = np.minimum(np.searchsorted(path.starts, place, side='right') - 1,
-                         path.segments - 1)
-        position, velocity = path.basis(seg, (place - path.starts[seg]) / path.h[seg], 2)
-        basis = np.where(speed[:, None] == 1, velocity, position)
-        local = path.full(x)[seg[:, None] + np.arange(DEGREE + 1), joint[:, None]]
-        curve = np.einsum('na,na->n', basis, local)
-        return self.limit[rows] - slack[rows] - self.sign[rows] * curve, place
+                         greville(path.breaks, path.tf)[i])
+        seg, local = path.locate(place)
+        q, qd = path.values(path.full(x), seg, path.basis(seg, local, 2))
+        curve = np.where(speed == 1, qd[np.arange(seg.size), joint],
+                         q[np.arange(seg.size), joint])
+        return self.limit[rows] - slack[rows] - self.sign[rows] * curve, seg
 
 
 class CorridorLimits(_Rows):
@@ -370,18 +368,19 @@ class Limits:
 
     def hull_costs(self, x, multipliers, tol):
         """
-        Return lambda times the hull gap of each binding linear row (slack below tol), and where.
+        Return lambda times the hull gap of each binding linear row, and the row's segment.
 
-        To first order, the J the row's convex hull holds up (LinearLimits.hull_gaps);
-        a row with more slack has a multiplier of about mu / slack, negligible.
+        A row binds with slack below tol. To first order, the product is the J the row's
+        convex hull holds up (LinearLimits.hull_gaps); a row with more slack has a
+        multiplier of about mu / slack, negligible.
         """
         for part, rows in zip(self.sets, self._slices):
             if isinstance(part, LinearLimits):
                 slack = part.slack(x)
                 tight = np.flatnonzero(slack < tol)
-                gap, place = part.hull_gaps(x, tight, slack)
-                return multipliers[rows][tight] * np.maximum(gap, 0.0), place
-        return np.zeros(0), np.zeros(0)
+                gap, seg = part.hull_gaps(x, tight, slack)
+                return multipliers[rows][tight] * np.maximum(gap, 0.0), seg
+        return np.zeros(0), np.zeros(0, dtype=int)
 
     def binding(self, x, segments, tol=1e-6):
         """Return a bool per segment: some row there has slack below tol (it binds)."""

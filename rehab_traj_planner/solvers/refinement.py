@@ -102,10 +102,8 @@ def hull_costly(attempt, x, multipliers, value):
     """
     if multipliers is None:
         return np.empty(0, dtype=int)
-    cost, place = attempt.limits.hull_costs(x, multipliers, BINDING_SLACK)
-    costly = place[cost > HULL_SHARE * abs(value)]
-    seg = np.searchsorted(attempt.path.starts, costly, side='right') - 1
-    return np.clip(seg, 0, attempt.path.segments - 1)
+    cost, seg = attempt.limits.hull_costs(x, multipliers, BINDING_SLACK)
+    return seg[cost > HULL_SHARE * abs(value)]
 
 
 def ramps(path, unrefined):

@@ -151,6 +151,10 @@ class QuinticPath:
         h = self.h[seg][:, None]
         return [both[:, m] * h ** -m for m in range(orders)]
 
+    def locate(self, t):
+        """Return the segment of each time t (s) and the local x in [0, 1] on it."""
+        return _locate(self.starts, self.h, t)
+
     def local_points(self, p, seg):
         """Return the six control points acting on each sample: (n, 6, 2)."""
         return p[seg[:, None] + self._local]

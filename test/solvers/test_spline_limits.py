@@ -402,7 +402,7 @@ def test_limit_rows_scatter_g_transpose_sigma_g_as_a_dense_product_does(weights)
 
 @pytest.mark.parametrize('zero_acceleration', [False, True], ids=['free', 'zero'])
 def test_hull_gaps_are_how_far_each_control_point_lies_beyond_the_path(zero_acceleration):
-    """From scipy's B-spline of q and of dq/dt, at the Greville abscissae of each."""
+    """From scipy's B-spline of q and of dq/dt at the Greville abscissae; and their segments."""
     from rehab_traj_planner.solvers.spline import knots
     from scipy.interpolate import BSpline
     problem = problem_for(NORMAL, POSTURES['S1'], POSTURES['T2'], 1.7, max_excursion=0.3)
@@ -428,6 +428,8 @@ def test_hull_gaps_are_how_far_each_control_point_lies_beyond_the_path(zero_acce
         expected += [gap, -gap, speed_gap, -speed_gap]
         where += [at_point, at_point, at_speed, at_speed]
     rows = LinearLimits(path)
-    gaps, places = rows.hull_gaps(x, np.arange(len(rows)), rows.slack(x))
-    np.testing.assert_allclose(places, np.concatenate(where), rtol=0.0, atol=1e-12)
+    gaps, segments = rows.hull_gaps(x, np.arange(len(rows)), rows.slack(x))
+    starts = problem.duration * np.asarray(breaks[:-1])
+    expected_segments = np.searchsorted(starts, np.concatenate(where), side='right') - 1
+    np.testing.assert_array_equal(segments, expected_segments)
     np.testing.assert_allclose(gaps, np.concatenate(expected), rtol=0.0, atol=1e-9)
