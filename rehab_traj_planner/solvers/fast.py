@@ -511,6 +511,10 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
         breaks = uniform(segments)
     fine = _Attempt(problem, breaks)
     solver = Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
+    # Along a Newton step into tight muscles' exponential range J can rise many times
+    # faster than its model: the fine solves interpolate their line searches' cuts. The
+    # multi-start's coarse runs halve them, which keeps the basin each guess ends in.
+    solver.interpolating = True
     solver.project = _projection(fine)
     known = None
     try:

@@ -30,11 +30,27 @@ SHIFTS = (1e-8, 1e-6)      # an indefinite Hessian is shifted by these shares
 SHIFT_RUN = 10      # after this many shifted interior-point steps in a row cut to SHIFT_CUT
 SHIFT_CUT = 0.25    # ... or less, the shift starts at SHIFT_FLOOR and grows tenfold with
 SHIFT_FLOOR = 1e-5  # ... each such run; it falls tenfold with each full step
+BACKTRACK_MIN = 0.1  # an interpolating line search cuts a step to no less than this share
 FRACTION = 0.995    # of the distance to the boundary a step may go (slacks, multipliers)
 BOUND_PUSH = 1e-3   # rad: a cold interior-point start keeps this far inside the box
 COLD_MU = 1e-3      # ... a start with at least this barrier weight is cold
 NOISE_TOL = 1e-10   # the noise shares of a solve at a looser tol that is not locating scale
 #                     with this tol (a final answer keeps NOISE_FLOOR's accuracy)
+
+
+def interpolated_step(alpha, slope, rise):
+    """
+    Return the next trial step after a step alpha whose merit rose by ``rise``.
+
+    The minimiser of the quadratic through the merit at 0, its slope there and
+    the merit at alpha (Nocedal and Wright, sec. 3.5), kept within
+    [BACKTRACK_MIN, 0.5] alpha; half of alpha when the rise is not finite.
+    """
+    if not math.isfinite(rise):
+        return 0.5 * alpha
+    curvature = (rise - slope * alpha) / (alpha * alpha)
+    best = -slope / (2.0 * curvature) if curvature > 0.0 else 0.5 * alpha
+    return min(max(best, BACKTRACK_MIN * alpha), 0.5 * alpha)
 
 
 class DeadlineReached(Exception):
@@ -124,12 +140,17 @@ class Solver:
         self._known = None         # (cost, x, terms) where the last solve converged
         self.multipliers = None    # of the rows at the last iterate (None: Newton only)
         self.multiplied = None     # ... of these limits
+        self.interpolating = False  # line searches interpolate their cuts (else halve them)
 
     def _tick(self, value):
         self.history.append({'iteration': self.iterations, 'cost': value})
         self.iterations += 1
         if self.deadline is not None and time.perf_counter() > self.deadline:
             raise DeadlineReached
+
+    def _backtrack(self, alpha, slope, rise):
+        """Return the next trial step of a line search: interpolated, or half of alpha."""
+        return interpolated_step(alpha, slope, rise) if self.interpolating else 0.5 * alpha
 
     def _noise_tol(self):
         """Return the tol the noise shares scale with: tol, at most NOISE_TOL unless locating."""
@@ -197,7 +218,7 @@ class Solver:
                 candidate = self.cost(trial, 2 if alpha == 1.0 and hopeful else 0)
                 if math.isfinite(candidate[0]) and candidate[0] <= value + 1e-4 * alpha * slope:
                     break
-                alpha *= 0.5
+                alpha = self._backtrack(alpha, slope, candidate[0] - value)
                 if alpha < 1e-8:
                     if self._at_floor(slope, value) or -slope <= STALLED * value:
                         return x, value, True, 'converged', None
@@ -284,13 +305,14 @@ class Solver:
                     projected = self.project(trial)
                     if projected is not None:
                         trial, (s_trial, barrier) = projected, lim.slack_barrier(projected)
+                merit = math.nan
                 if not math.isnan(barrier):
                     candidate = self.cost(trial, 2 if first and hopeful else 0)
                     first = False
                     merit = candidate[0] - mu * barrier
                     if math.isfinite(merit) and merit <= phi + 1e-4 * alpha * slope:
                         break
-                alpha *= 0.5
+                alpha = self._backtrack(alpha, slope, merit - phi)
                 if floor and alpha < 1e-4:
                     self._known = (self.cost, x, terms)
                     return x, value, True, 'converged'

@@ -14,9 +14,17 @@ from rehab_traj_planner.model.muscles import force_scales
 from rehab_traj_planner.solvers import _torque_kernel
 from rehab_traj_planner.solvers.spline import BAND, gauss, WIDTH
 
-NODES = 5                 # Gauss nodes per segment (or per piece); 4 would err by 1e-6 in J
+NODES = 5                 # Gauss nodes per segment (or per piece) of a reach under SLOW_REACH
+#                           (4 would err by up to 5e-7 in J on the paper's reaches),
+SLOW_NODES = 4            # ... and of a slower one: J within 3e-8 of 8 nodes' (sweep seeds
+SLOW_REACH = 2.0          # ... 10 and 11), 10 % less time a plan; s
 VALUE, EXACT, GAUSS_NEWTON = 0, 1, 2   # what the compiled pass adds up
 _EMPTY = np.empty(0)
+
+
+def quadrature_nodes(problem):
+    """Return the Gauss nodes per segment (or piece) for the problem's duration."""
+    return SLOW_NODES if problem.duration >= SLOW_REACH else NODES
 
 
 def kernel_model(problem):
@@ -36,10 +44,10 @@ class _Nodes:
     def __init__(self, path, muscles):
         self.path = path
         self.muscles = muscles
-        xg, wg = gauss(NODES)
+        xg, wg = gauss(quadrature_nodes(path.problem))
         self.gauss = np.concatenate((xg, wg))
         # The basis at each segment's nodes, for the segments no crossing splits.
-        self.table = np.empty((path.segments, NODES, 3, WIDTH))
+        self.table = np.empty((path.segments, xg.size, 3, WIDTH))
         _torque_kernel.node_basis(path.coef, path.h, self.gauss, self.table)
 
     def crossings(self, p):

@@ -1,5 +1,6 @@
 """The fast minimum-cost solver and plan_reach: optimality, dynamics and the safety envelope."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -281,9 +282,11 @@ def test_a_path_riding_l0_is_held_on_the_slack_side_at_no_higher_cost(monkeypatc
 
 
 @pytest.mark.parametrize('module, rule, seed, case, share', [
-    # Robustness seed 149 #31, an 18.4 s tightness reach: its first fine solve converged
-    # in 20-odd iterations along l0, and each refined solve crept along it again.
-    (fast, 'RIDE_CONVERGED', 149, 31, 0.6),
+    # Robustness seed 265 #77, a 19.2 s random-profile reach: its first fine solve
+    # converged in 20-odd iterations along l0, and each refined solve crept along it
+    # again (49k segment evaluations, 32k with the rule). Seed 149 #31 was this case until
+    # the fine solves' line searches interpolated: its first solve now converges sooner.
+    (fast, 'RIDE_CONVERGED', 265, 77, 0.7),
     # Seed 261 #74, a 14.7 s random-profile reach: its exact Hessian is indefinite at
     # nearly every step of its first fine solve, and the steps shifted by 1e-6 of the
     # largest curvature were cut to 1/4-1/8 for 90 iterations (the shift now grows).
@@ -294,8 +297,30 @@ def test_a_rule_against_creeping_cuts_the_work_at_no_higher_cost(
     (plan, work), (crept, crept_work) = _with_and_without(
         monkeypatch, _riding_reach(seed, case), module, rule)
     assert plan.converged and crept.converged
-    assert plan.cost <= crept.cost * (1.0 + 1e-6)      # held slack: 4.2e-7 on 149 #31
+    assert plan.cost <= crept.cost * (1.0 + 1e-6)
     assert work < share * crept_work
+
+
+def test_interpolated_line_searches_cut_the_work_at_no_higher_cost(monkeypatch):
+    # Sweep seed 21 #145, a 17.2 s tightness reach: along Newton steps into the tight
+    # muscles' exponential range J rose many times faster than its model, the halving line
+    # searches took 4-5 trials a step, and the slowly converged first fine solve sent the
+    # plan into the riding hold, whose refined solves crept for 170 steps.
+    _, patient, start, goal, duration = sweep_cases(21, 150)[145]
+    problem = reach_problem(patient, start, goal, duration)
+    work = []
+    accumulate = TorqueCost.accumulate
+    monkeypatch.setattr(TorqueCost, 'accumulate',
+                        lambda self, *args: work.append(self.path.segments)
+                        or accumulate(self, *args))
+    plan = solve_fast(problem)
+    interpolated = sum(work)
+    monkeypatch.setattr(interior, 'interpolated_step', lambda alpha, slope, rise: 0.5 * alpha)
+    work.clear()
+    halved = solve_fast(problem)
+    assert plan.converged and halved.converged
+    assert plan.cost <= halved.cost * (1.0 + 1e-6)
+    assert interpolated < 0.25 * sum(work)
 
 
 def _with_and_without(monkeypatch, problem, module, rule):
@@ -442,6 +467,20 @@ def test_the_paper_reaches_keep_their_costs(patient):
     # while their l0 crossings were not refined.
     for (start, goal), cost in POLYNOMIAL_COSTS[patient.name].items():
         assert solve_fast(problem_of(start, goal, patient)).cost == pytest.approx(cost, rel=1e-6)
+
+
+@pytest.mark.parametrize('patient, duration', [(NORMAL, None), (FLEXOR_TIGHTNESS, 6.0)],
+                         ids=['paper-normal', 'tightness-6s'])
+def test_the_cost_is_the_torque_integral_on_fast_and_slow_reaches(patient, duration):
+    # Against Simpson's rule on 40,001 samples. Four Gauss nodes per segment below 2 s
+    # (torque_cost.SLOW_REACH) would err by 5e-7 on the paper's 0.9 s reach.
+    problem = problem_of('S1', 'T3', patient)
+    if duration is not None:
+        problem = dataclasses.replace(problem, duration=duration)
+    solution = solve_fast(problem)
+    t = np.linspace(0.0, problem.duration, 40001)
+    assert solution.cost == pytest.approx(dense_cost(patient, t, *solution.evaluate(t)),
+                                          rel=1e-7)
 
 
 def test_a_five_second_reach_is_as_accurate_as_a_paper_reach():

@@ -28,7 +28,7 @@ def dense(band):
 
 def quadrature_nodes(path, crossings):
     """Gauss nodes on every segment, or on each piece between its crossings: seg, x, weight."""
-    xg, wg = gauss(torque_cost.NODES)
+    xg, wg = gauss(torque_cost.quadrature_nodes(path.problem))
     seg, x, w = [], [], []
     for s in range(path.segments):
         cuts = np.concatenate(([0.0], np.sort(crossings[1][crossings[0] == s]), [1.0]))
@@ -81,7 +81,7 @@ def reference(cost, p):
     return cost_value, grad, hess, gn
 
 
-def random_problem(rng, patient):
+def random_problem(rng, patient, duration=1.2):
     """Return a reach on an arm with random asymmetric damping and a random muscle subset."""
     damping = ((0.05 + 0.1 * rng.random(), 0.02), (0.01, 0.04 + 0.1 * rng.random()))
     arm = ArmParameters(damping=damping)
@@ -89,15 +89,16 @@ def random_problem(rng, patient):
     enabled[rng.integers(6)] = True
     muscles = PassiveMuscles.build(arm, enabled, rng.uniform(0.8, 1.1, 6),
                                    rng.uniform(0.5, 2.0, 6) * np.array(PAPER_F0), 1.0)
-    return ReachProblem(POSTURES['S1'], POSTURES['T3'], 1.2, arm, muscles if patient else None,
-                        NORMAL.rom_lower, NORMAL.rom_upper)
+    return ReachProblem(POSTURES['S1'], POSTURES['T3'], duration, arm,
+                        muscles if patient else None, NORMAL.rom_lower, NORMAL.rom_upper)
 
 
-@pytest.mark.parametrize('seed', [0, 1, 2])
+@pytest.mark.parametrize('seed, duration', [(0, 1.2), (1, 1.2), (2, 1.2), (3, 3.0)])
 @pytest.mark.parametrize('with_muscles', [False, True])
-def test_compiled_pass_matches_the_dynamics_model(seed, with_muscles):
+def test_compiled_pass_matches_the_dynamics_model(seed, duration, with_muscles):
+    # 3 s: a slow reach's quadrature (torque_cost.SLOW_NODES per segment or piece)
     rng = np.random.default_rng(seed)
-    problem = random_problem(rng, with_muscles)
+    problem = random_problem(rng, with_muscles, duration)
     attempt = _Attempt(problem, uniform(7))
     cost = attempt.cost
     x = attempt.anchor + 0.1 * rng.standard_normal(attempt.anchor.size)
