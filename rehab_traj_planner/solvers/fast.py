@@ -562,7 +562,10 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
         # A solve that converged slowly may have crept along l0 too: its refined knots
         # would creep again, so its riding stretches are held as well if that costs no J.
         slow = ok and solver.iterations - begun >= RIDE_CONVERGED
-        riding = _riding(fine, x) if message == 'joined' or slow else ()
+        # So does one whose path crosses l0 too often for its crossings to be refined.
+        crossed = ok and (fine.cost.quadrature.crossings(fine.path.full(x))[0].size
+                          > refinement.CROSSING_REFINE_MAX)
+        riding = _riding(fine, x) if message == 'joined' or slow or crossed else ()
         if riding:
             # Crept along l0: hold those stretches slack (smooth), here and on refined knots.
             held, inside = _kinked(problem, fine.path.breaks, riding, fine.path.full(x))

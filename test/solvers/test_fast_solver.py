@@ -433,6 +433,14 @@ def test_short_reaches_are_refined_around_l0_crossings(seed, case):
     _assert_within_its_double_resolution(patient, start, goal, duration)
 
 
+def test_a_path_crossing_l0_too_often_to_refine_is_held_slack_and_refined():
+    # Sweep seed 70 #62, a 17.7 s reach with two tight muscles: its first fine solve
+    # converged in 17 iterations (below fast.RIDE_CONVERGED) with 18 crossings of l0 (over
+    # refinement.CROSSING_REFINE_MAX), so nothing was refined: 8.9e-5 above its double
+    # resolution. Its riding stretches are now searched and held, and it is refined.
+    _assert_within_its_double_resolution(*sweep_cases(70, 150)[62][1:])
+
+
 @pytest.mark.parametrize('seed, case', [(11, 63), (10, 110), (10, 28), (11, 58)])
 def test_reaches_at_their_limits_are_refined_until_their_cost_settles(seed, case):
     # Sweep reaches whose plans were 1.4e-5 to 3.5e-4 from the same problem at double
