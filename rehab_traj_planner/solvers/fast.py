@@ -512,9 +512,11 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
     fine = _Attempt(problem, breaks)
     solver = Solver(fine.cost, fine.limits, deadline, tol, max_iterations)
     # Along a Newton step into tight muscles' exponential range J can rise many times
-    # faster than its model: the fine solves interpolate their line searches' cuts. The
-    # multi-start's coarse runs halve them, which keeps the basin each guess ends in.
-    solver.interpolating = True
+    # faster than its model: the fine solves of reaches slow enough for the multi-start
+    # interpolate their line searches' cuts. The multi-start's coarse runs and the
+    # faster reaches, which have a single start, halve them: that keeps the basin each
+    # start ends in (seed 241 #5, 1.19 s, ended 3.4e-2 higher when interpolating).
+    solver.interpolating = problem.muscles_active and problem.duration >= MULTISTART_DURATION
     solver.project = _projection(fine)
     known = None
     try:

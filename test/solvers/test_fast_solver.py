@@ -323,6 +323,21 @@ def test_interpolated_line_searches_cut_the_work_at_no_higher_cost(monkeypatch):
     assert interpolated < 0.25 * sum(work)
 
 
+def test_a_reach_too_short_for_the_multi_start_halves_its_line_searches(monkeypatch):
+    # Sweep seed 241 #5, a 1.19 s reach with four random muscles and a single start: with
+    # interpolated cuts its fine solve ended in another local minimum, 3.4e-2 higher.
+    _, patient, start, goal, duration = sweep_cases(241, 150)[5]
+    assert duration < fast.MULTISTART_DURATION
+    problem = reach_problem(patient, start, goal, duration)
+    plan = solve_fast(problem)
+    monkeypatch.setattr(Solver, '_backtrack',
+                        lambda self, alpha, slope, rise: interior.interpolated_step(
+                            alpha, slope, rise))
+    interpolated = solve_fast(problem)
+    assert plan.converged and interpolated.converged
+    assert plan.cost < interpolated.cost * (1.0 - 1e-2)
+
+
 def _with_and_without(monkeypatch, problem, module, rule):
     """Plan with a rule and with its trigger never reached: (plan, work) of each."""
     work = []
