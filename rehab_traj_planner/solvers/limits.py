@@ -145,15 +145,13 @@ class LinearLimits(_Rows):
         touches a limit, this is what the convex hull keeps it from. ``slack`` is
         self.slack(x); where: the segment of each xi_i.
         """
-        path, group = self.path, self.group[rows]
-        speed, joint = (group >> 1) & 1, group >> 2      # (joint, position or velocity, side)
-        t, i = path.knots, self.point[rows]
-        place = np.where(speed, (t[i + 2] + t[i + 3] + t[i + 4] + t[i + 5]) / 4.0,
-                         greville(path.breaks, path.tf)[i])
+        path, group, i = self.path, self.group[rows], self.point[rows]
+        speed, joint = ((group >> 1) & 1) == 1, group >> 2   # (joint, position or speed, side)
+        place = greville(path.breaks, path.tf)[i]
+        place[speed] = greville(path.breaks, path.tf, 1)[i[speed]]
         seg, local = path.locate(place)
         q, qd = path.values(path.full(x), seg, path.basis(seg, local, 2))
-        curve = np.where(speed == 1, qd[np.arange(seg.size), joint],
-                         q[np.arange(seg.size), joint])
+        curve = np.where(speed, qd[np.arange(seg.size), joint], q[np.arange(seg.size), joint])
         return self.limit[rows] - slack[rows] - self.sign[rows] * curve, seg
 
 

@@ -120,11 +120,6 @@ class QuinticPath:
         self._ends[:self.fixed] = problem.start
         self._ends[self.count - self.fixed:] = problem.goal
 
-    @functools.cached_property
-    def knots(self):
-        """Return the clamped knot vector, s."""
-        return knots(self.breaks, self.tf)
-
     @property
     def free(self):
         """Return the number of free control points per joint."""
@@ -235,14 +230,20 @@ def knots(breaks, duration=1.0):
     return np.concatenate((np.zeros(DEGREE), b, np.full(DEGREE, b[-1])))
 
 
-def greville(breaks, duration=1.0):
-    """Return the Greville abscissae (knot averages) of the N + 5 control points."""
-    t = knots(breaks, duration)
-    count = t.size - DEGREE - 1       # (t_{i+1} + ... + t_{i+5}) / 5, summed in order
+def greville(breaks, duration=1.0, derivative=0):
+    """
+    Return the Greville abscissae (knot averages) of the N + 5 control points.
+
+    With ``derivative`` m, those of the m-th derivative's spline (degree 5 - m,
+    N + 5 - m points, the clamped knots without m at each end).
+    """
+    degree = DEGREE - derivative
+    t = knots(breaks, duration)[derivative:len(breaks) + 2 * DEGREE - derivative]
+    count = t.size - degree - 1       # (t_{i+1} + ... + t_{i+degree}) / degree, in order
     total = t[1:count + 1] + t[2:count + 2]
-    for k in range(3, DEGREE + 1):
+    for k in range(3, degree + 1):
         total += t[k:count + k]
-    return total / DEGREE
+    return total / degree
 
 
 def inserted(coarse, fine, p):
