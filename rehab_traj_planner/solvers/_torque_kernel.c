@@ -6,7 +6,9 @@
  * nodes on the whole segment or on each piece between crossings, eq. (3) with its
  * partials and curvature at each node (as model.dynamics.inverse_dynamics_partials and
  * inverse_dynamics_curvature, which test/solvers checks this against), and the Hessian
- * term of the moving split points at each crossing.
+ * term of the moving split points at each crossing. A line search's accepted trial is
+ * evaluated twice, its value then its derivatives: the value pass keeps its crossings and
+ * node states in a trace, which the exact pass at the same point reads back.
  *
  * Variables are the interleaved control points 2 i + j (point i, joint j); a node on
  * segment s depends on points s .. s + 5 only, the 12 local variables. The Hessian is
@@ -24,6 +26,8 @@
 #define MAX_MUSCLES 16
 #define SAMPLES 9                            /* samples per segment bracketing crossings */
 #define MAX_CROSSINGS (MAX_MUSCLES * (SAMPLES - 1))
+#define STATE 10        /* a node's record in a value pass's trace: z, sin and cos of the
+                           elbow, tau; then each muscle's growth */
 
 enum { VALUE = 0, EXACT = 1, GAUSS_NEWTON = 2 };
 
@@ -42,10 +46,10 @@ typedef struct {
     double s2, c2;
 } Elbow;
 
-/* tau of eq. (3) and, when d is not NULL, d tau / dz for z = (q, qd, qdd): d[i][k]. */
+/* tau of eq. (3) and each muscle's exp(rate stretch) of eq. (12) (1 while slack) */
 static void
 torque(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e, double tau[2],
-       double d[2][6], double second[MAX_MUSCLES])
+       double growth[MAX_MUSCLES])
 {
     const double b = arm->beta, s2 = e->s2, c2 = e->c2;
     const double w1 = z[2], w2 = z[3], a1 = z[4], a2 = z[5];
@@ -53,36 +57,46 @@ torque(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e, do
     /* eqs. (4)-(6): M qdd + C qd + B qd */
     tau[0] = m00 * a1 + m01 * a2 + arm->b[0] * w1 + arm->b[1] * w2 - b * s2 * (2.0 * w1 * w2 + w2 * w2);
     tau[1] = m01 * a1 + m11 * a2 + arm->b[2] * w1 + arm->b[3] * w2 + b * s2 * w1 * w1;
-    if (d != NULL) {
-        d[0][0] = 0.0;
-        d[1][0] = 0.0;
-        d[0][1] = -b * s2 * (2.0 * a1 + a2) - b * c2 * (2.0 * w1 * w2 + w2 * w2);
-        d[1][1] = -b * s2 * a1 + b * c2 * w1 * w1;
-        d[0][2] = arm->b[0] - 2.0 * b * s2 * w2;
-        d[0][3] = arm->b[1] - 2.0 * b * s2 * (w1 + w2);
-        d[1][2] = arm->b[2] + 2.0 * b * s2 * w1;
-        d[1][3] = arm->b[3];
-        d[0][4] = m00;
-        d[0][5] = m01;
-        d[1][4] = m01;
-        d[1][5] = m11;
-    }
-    /* eq. (12), with the slope taken from the right at l = l0; tau_muscles = -(dl/dq)^T F */
+    /* eq. (12); tau_muscles = -(dl/dq)^T F */
     for (int k = 0; k < mus->count; k++) {
         const double *j = mus->lever[k];
         const double stretch = j[0] * z[0] + j[1] * z[1] + mus->offset[k] - mus->l0[k];
-        const double growth = stretch > 0.0 ? exp(mus->rate[k] * stretch) : 1.0;   /* exp(0) */
-        const double force = mus->gain[k] * (growth - 1.0);
+        growth[k] = stretch > 0.0 ? exp(mus->rate[k] * stretch) : 1.0;   /* exp(0) */
+        const double force = mus->gain[k] * (growth[k] - 1.0);
         tau[0] += force * j[0];
         tau[1] += force * j[1];
-        if (d != NULL) {
-            const double slope = stretch >= 0.0 ? mus->gain[k] * mus->rate[k] * growth : 0.0;
-            d[0][0] += slope * j[0] * j[0];
-            d[0][1] += slope * j[0] * j[1];
-            d[1][0] += slope * j[1] * j[0];
-            d[1][1] += slope * j[1] * j[1];
-            second[k] = slope * mus->rate[k];
-        }
+    }
+}
+
+/* d tau / dz for z = (q, qd, qdd), d[i][k], the muscles' slope taken from the right at l0. */
+static void
+partials(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e,
+         const double growth[MAX_MUSCLES], double d[2][6], double second[MAX_MUSCLES])
+{
+    const double b = arm->beta, s2 = e->s2, c2 = e->c2;
+    const double w1 = z[2], w2 = z[3], a1 = z[4], a2 = z[5];
+    const double m00 = arm->alpha + 2.0 * b * c2, m01 = arm->delta + b * c2, m11 = arm->delta;
+    d[0][0] = 0.0;
+    d[1][0] = 0.0;
+    d[0][1] = -b * s2 * (2.0 * a1 + a2) - b * c2 * (2.0 * w1 * w2 + w2 * w2);
+    d[1][1] = -b * s2 * a1 + b * c2 * w1 * w1;
+    d[0][2] = arm->b[0] - 2.0 * b * s2 * w2;
+    d[0][3] = arm->b[1] - 2.0 * b * s2 * (w1 + w2);
+    d[1][2] = arm->b[2] + 2.0 * b * s2 * w1;
+    d[1][3] = arm->b[3];
+    d[0][4] = m00;
+    d[0][5] = m01;
+    d[1][4] = m01;
+    d[1][5] = m11;
+    for (int k = 0; k < mus->count; k++) {
+        const double *j = mus->lever[k];
+        const double stretch = j[0] * z[0] + j[1] * z[1] + mus->offset[k] - mus->l0[k];
+        const double slope = stretch >= 0.0 ? mus->gain[k] * mus->rate[k] * growth[k] : 0.0;
+        d[0][0] += slope * j[0] * j[0];
+        d[0][1] += slope * j[0] * j[1];
+        d[1][0] += slope * j[1] * j[0];
+        d[1][1] += slope * j[1] * j[1];
+        second[k] = slope * mus->rate[k];
     }
 }
 
@@ -253,19 +267,41 @@ segment_crossings(const Muscles *mus, const double *loc, const double *c, double
 
 /*
  * Add one node's w tau^T tau to J and, by mode, its derivatives to the segment's local
- * gradient and (upper) Hessian on its 12 local variables.
+ * gradient and (upper) Hessian on its 12 local variables. A record (not NULL) gets the
+ * node's state, or gives it when kept (an exact pass after a value pass at the same p).
  */
 static double
 add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH],
-         const double *loc, double w, double grad[LOCAL], double hess[LOCAL][LOCAL])
+         const double *loc, double w, double grad[LOCAL], double hess[LOCAL][LOCAL],
+         double *record, int kept)
 {
-    double z[6], tau[2], d[2][6], second[MAX_MUSCLES];
-    node_state(bas, loc, z);
-    const Elbow e = {sin(z[1]), cos(z[1])};
-    torque(arm, mus, z, &e, tau, mode == VALUE ? NULL : d, second);
+    double z[6], tau[2], d[2][6], second[MAX_MUSCLES], growth[MAX_MUSCLES];
+    Elbow e;
+    if (kept) {             /* the node's state from the value pass at the same p */
+        memcpy(z, record, 6 * sizeof(double));
+        e.s2 = record[6];
+        e.c2 = record[7];
+        tau[0] = record[8];
+        tau[1] = record[9];
+        memcpy(growth, record + STATE, (size_t)mus->count * sizeof(double));
+    } else {
+        node_state(bas, loc, z);
+        e.s2 = sin(z[1]);
+        e.c2 = cos(z[1]);
+        torque(arm, mus, z, &e, tau, growth);
+        if (record != NULL) {
+            memcpy(record, z, 6 * sizeof(double));
+            record[6] = e.s2;
+            record[7] = e.c2;
+            record[8] = tau[0];
+            record[9] = tau[1];
+            memcpy(record + STATE, growth, (size_t)mus->count * sizeof(double));
+        }
+    }
     const double cost = w * (tau[0] * tau[0] + tau[1] * tau[1]);
     if (mode == VALUE)
         return cost;
+    partials(arm, mus, z, &e, growth, d, second);
     /* dJ/dz = 2 w tau^T d, d2J/dz2 = 2 w (d^T d + sum_i tau_i d2 tau_i/dz2) */
     double h[6][6];
     for (int a = 0; a < 6; a++)
@@ -317,10 +353,10 @@ static void
 add_crossing(const Arm *arm, const Muscles *mus, const double bas[ORDERS][WIDTH],
              const double *loc, int m, double hess[LOCAL][LOCAL])
 {
-    double z[6], tau[2], dl[LOCAL];
+    double z[6], tau[2], dl[LOCAL], growth[MAX_MUSCLES];
     node_state(bas, loc, z);
     const Elbow e = {sin(z[1]), cos(z[1])};
-    torque(arm, mus, z, &e, tau, NULL, NULL);
+    torque(arm, mus, z, &e, tau, growth);
     const double *j = mus->lever[m];
     const double rate = fabs(j[0] * z[2] + j[1] * z[3]);
     if (rate == 0.0)
@@ -340,7 +376,7 @@ typedef struct {
     int mode;
     Arm arm;
     Muscles mus;
-    Py_buffer bufs[9];
+    Py_buffer bufs[10];
     int held;               /* buffers to release */
 } Call;
 
@@ -365,10 +401,13 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Call call = {0};
     Py_buffer *b = call.bufs;
-    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*y*w*w*", &call.mode, &b[0], &b[1], &b[2],
-                          &b[3], &b[4], &b[5], &b[8], &b[6], &b[7]))
+    int kept = 0;
+    b[9].buf = NULL;
+    b[9].len = 0;
+    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*y*w*w*|w*p", &call.mode, &b[0], &b[1], &b[2],
+                          &b[3], &b[4], &b[5], &b[8], &b[6], &b[7], &b[9], &kept))
         return NULL;
-    call.held = 9;
+    call.held = PyTuple_GET_SIZE(args) > 10 ? 10 : 9;
     /* arm, muscles, p (N + 5, 2), coef (N, 6, 6), h (N), gauss (x then w), table (the
      * basis at the nodes of each segment, node_basis), grad, hess */
     PyObject *result = NULL;
@@ -382,10 +421,21 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
         || b[5].len != 2 * nodes * dsz
         || b[8].len != segments * nodes * ORDERS * WIDTH * dsz
         || (call.mode != VALUE && (b[6].len != size * dsz
-                                   || b[7].len != (BAND + 1) * size * dsz))) {
+                                   || b[7].len != (BAND + 1) * size * dsz))
+        || b[9].len % dsz != 0) {
         PyErr_SetString(PyExc_ValueError, "accumulate: inconsistent sizes");
         goto done;
     }
+    /* The value pass's trace: trace[0] the doubles used (-1: no room), then per segment
+     * its crossings (count, then x and muscle of each) and its nodes' records (STATE). */
+    double *trace = b[9].buf;
+    const Py_ssize_t room = b[9].len / dsz, stride = STATE + call.mus.count;
+    if (kept && (call.mode != EXACT || room < 1 || !(trace[0] > 0.0))) {
+        PyErr_SetString(PyExc_ValueError, "accumulate: no value pass kept to reuse");
+        goto done;
+    }
+    Py_ssize_t at = 1;                   /* the trace's next double */
+    int tracing = call.mode == VALUE && room > 0;
     const double *p = b[2].buf, *coef = b[3].buf, *hs = b[4].buf, *xg = b[5].buf;
     const double *wg = xg + nodes, *table = b[8].buf;
     double *grad = b[6].buf, *hess = b[7].buf;
@@ -395,7 +445,25 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
     for (Py_ssize_t s = 0; s < segments; s++) {
         const double *loc = p + 2 * s, *c = coef + s * WIDTH * WIDTH, h = hs[s];
         /* Gauss nodes on the whole segment, or on each piece between crossings */
-        const int crossings = segment_crossings(&call.mus, loc, c, xs + 1, ms);
+        int crossings;
+        if (kept) {
+            crossings = (int)trace[at++];
+            for (int k = 0; k < crossings; k++) {
+                xs[k + 1] = trace[at++];
+                ms[k] = (int)trace[at++];
+            }
+        } else {
+            crossings = segment_crossings(&call.mus, loc, c, xs + 1, ms);
+            if (tracing && at + 1 + 2 * crossings + (crossings + 1) * nodes * stride > room)
+                tracing = 0;                         /* no room: J alone, not kept */
+            if (tracing) {
+                trace[at++] = crossings;
+                for (int k = 0; k < crossings; k++) {
+                    trace[at++] = xs[k + 1];
+                    trace[at++] = ms[k];
+                }
+            }
+        }
         xs[0] = 0.0;
         xs[crossings + 1] = 1.0;
         double g_seg[LOCAL] = {0.0}, h_seg[LOCAL][LOCAL] = {{0.0}};
@@ -404,13 +472,16 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
             if (width < 1e-12)
                 continue;
             for (int i = 0; i < nodes; i++) {
-                const double (*at)[WIDTH] = (const double (*)[WIDTH])bas;
+                const double (*at_node)[WIDTH] = (const double (*)[WIDTH])bas;
                 if (crossings == 0)      /* the nodes of the whole segment: tabulated */
-                    at = (const double (*)[WIDTH])(table + (s * nodes + i) * ORDERS * WIDTH);
+                    at_node = (const double (*)[WIDTH])(table + (s * nodes + i) * ORDERS * WIDTH);
                 else
                     basis_at(c, h, lo + width * xg[i], bas);
-                cost += add_node(mode, &call.arm, &call.mus, at, loc, width * h * wg[i],
-                                 g_seg, h_seg);
+                double *record = kept || tracing ? trace + at : NULL;
+                if (record != NULL)
+                    at += stride;
+                cost += add_node(mode, &call.arm, &call.mus, at_node, loc, width * h * wg[i],
+                                 g_seg, h_seg, record, kept);
             }
         }
         if (mode == VALUE)
@@ -428,6 +499,8 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
                 hess[(BAND + row - col) * size + 2 * s + col] += h_seg[row][col];
         }
     }
+    if (call.mode == VALUE && room > 0)
+        trace[0] = tracing ? (double)at : -1.0;
     result = PyFloat_FromDouble(cost);
 done:
     release(&call);
@@ -506,10 +579,14 @@ done:
 
 static PyMethodDef methods[] = {
     {"accumulate", accumulate, METH_VARARGS,
-     "accumulate(mode, arm, muscles, p, coef, h, gauss, table, grad, hess) -> J\n\n"
+     "accumulate(mode, arm, muscles, p, coef, h, gauss, table, grad, hess[, trace, kept])\n"
+     "-> J\n\n"
      "Return J and add, for mode 1 (exact), its gradient and Hessian, for mode 2 the\n"
      "Gauss-Newton Hessian, to grad and hess (upper band storage); table is\n"
-     "node_basis's."},
+     "node_basis's. A value pass (mode 0) writes its crossings and each node's q, qd,\n"
+     "qdd, sin and cos of the elbow, tau and muscle growths to trace (doubles; trace[0]:\n"
+     "the doubles used, -1 if it had no room); an exact pass with kept true reads them\n"
+     "back instead of computing them again: for the same p, the same bits."},
     {"node_basis", node_basis, METH_VARARGS,
      "node_basis(coef, h, gauss, table): the basis d^m B / dt^m (m < 3) at every\n"
      "segment's Gauss nodes, (N, nodes, 3, 6), for accumulate."},
@@ -532,7 +609,8 @@ PyMODINIT_FUNC
 PyInit__torque_kernel(void)
 {
     PyObject *m = PyModule_Create(&module);
-    if (m != NULL && PyModule_AddIntConstant(m, "MAX_CROSSINGS", MAX_CROSSINGS) < 0) {
+    if (m != NULL && (PyModule_AddIntConstant(m, "MAX_CROSSINGS", MAX_CROSSINGS) < 0
+                      || PyModule_AddIntConstant(m, "STATE", STATE) < 0)) {
         Py_DECREF(m);
         return NULL;
     }

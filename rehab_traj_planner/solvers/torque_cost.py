@@ -68,14 +68,26 @@ class TorqueCost:
         self.quadrature = _Nodes(path, self.muscles)
         lo = 2 * path.fixed
         self.free = slice(lo, self.size - lo)
+        # The last value pass's crossings and node states (the kernel's trace), for an
+        # exact pass at its p: room for every segment split in two by one crossing.
+        nodes, record = self.quadrature.gauss.size // 2, _torque_kernel.STATE + len(self.muscles)
+        self._trace = np.empty(1 + path.segments * (3 + 2 * nodes * record))
+        self._traced = None
 
-    def accumulate(self, mode, p):
-        """Return J and, by mode, its gradient and Hessian (bands) over all control points p."""
+    def accumulate(self, mode, p, kept=False):
+        """
+        Return J and, by mode, its gradient and Hessian (bands) over all control points p.
+
+        A value pass keeps its node states; an exact one with ``kept`` (at the same p)
+        reuses them.
+        """
         grad = np.zeros(self.size) if mode != VALUE else _EMPTY
         hess = np.zeros((BAND + 1, self.size)) if mode != VALUE else _EMPTY
         nodes = self.quadrature
+        trace = self._trace if mode == VALUE or kept else _EMPTY
         cost = _torque_kernel.accumulate(mode, self.arm, self.muscles, p, self.path.coef,
-                                         self.path.h, nodes.gauss, nodes.table, grad, hess)
+                                         self.path.h, nodes.gauss, nodes.table, grad, hess,
+                                         trace, kept)
         return cost, grad, hess
 
     def __call__(self, x, order=2):
@@ -86,8 +98,12 @@ class TorqueCost:
         """
         p = self.path.full(x)
         if order == 0:
-            return self.accumulate(VALUE, p)[0], None, None, None
-        cost, grad, hess = self.accumulate(EXACT, p)
+            value = self.accumulate(VALUE, p)[0]
+            self._traced = p if self._trace[0] > 0.0 else None
+            return value, None, None, None
+        # A line search's accepted trial: its value pass's node states serve again.
+        kept = self._traced is not None and np.array_equal(self._traced, p)
+        cost, grad, hess = self.accumulate(EXACT, p, kept)
 
         def gauss_newton():
             return self.accumulate(GAUSS_NEWTON, p)[2][:, self.free]

@@ -117,6 +117,49 @@ def test_compiled_pass_matches_the_dynamics_model(seed, duration, with_muscles):
     assert np.max(np.abs(h_ref - gn_ref)) > 1e-6 * scale   # the curvature term counts
 
 
+@pytest.mark.parametrize('seed, duration', [(0, 1.2), (3, 3.0)])
+def test_an_exact_pass_after_a_value_pass_at_its_point_gives_the_same_bits(seed, duration):
+    # The exact pass reads back the value pass's crossings and node states (its trace).
+    rng = np.random.default_rng(seed)
+    attempt = _Attempt(random_problem(rng, True, duration), uniform(7))
+    cost = attempt.cost
+    x = attempt.anchor + 0.1 * rng.standard_normal(attempt.anchor.size)
+    p = attempt.path.full(x)
+    assert cost.quadrature.crossings(p)[0].size > 0
+    fresh = cost.accumulate(torque_cost.EXACT, p)
+    assert cost.accumulate(torque_cost.VALUE, p)[0] == fresh[0]
+    kept = cost.accumulate(torque_cost.EXACT, p, kept=True)
+    assert kept[0] == fresh[0]
+    assert np.array_equal(kept[1], fresh[1]) and np.array_equal(kept[2], fresh[2])
+    # Through the cost: a value pass at x serves the exact one at x, not at another point.
+    y = x + 0.05 * rng.standard_normal(x.size)
+    cost(x, 0)
+    at_y = cost(y)
+    expected = cost.accumulate(torque_cost.EXACT, attempt.path.full(y))
+    assert at_y[0] == expected[0] and np.array_equal(at_y[1], expected[1][cost.free])
+    cost(x, 0)
+    at_x = cost(x)
+    assert at_x[0] == fresh[0] and np.array_equal(at_x[2], fresh[2][:, cost.free])
+
+
+def test_a_value_pass_without_room_for_its_trace_keeps_none():
+    rng = np.random.default_rng(0)
+    attempt = _Attempt(random_problem(rng, True), uniform(7))
+    cost = attempt.cost
+    p = attempt.path.full(attempt.anchor + 0.1 * rng.standard_normal(attempt.anchor.size))
+    grad, hess = np.zeros(p.size), np.zeros((12, p.size))
+    args = (cost.arm, cost.muscles, p, cost.path.coef, cost.path.h, cost.quadrature.gauss,
+            cost.quadrature.table)
+    trace = np.zeros(20)                     # room for a few nodes only
+    value = accumulate(torque_cost.VALUE, *args, np.empty(0), np.empty(0), trace, False)
+    assert trace[0] == -1.0
+    assert value == cost.accumulate(torque_cost.VALUE, p)[0]
+    with pytest.raises(ValueError, match='no value pass kept'):
+        accumulate(torque_cost.EXACT, *args, grad, hess, trace, True)
+    with pytest.raises(ValueError, match='no value pass kept'):
+        accumulate(torque_cost.EXACT, *args, grad, hess, np.empty(0), True)
+
+
 @pytest.mark.parametrize('seed', [3, 4])
 def test_crossings_are_where_a_muscle_length_meets_l0(seed):
     rng = np.random.default_rng(seed)
