@@ -24,10 +24,23 @@ doubles(Py_buffer *b, Py_ssize_t n, const char *what)
     return 0;
 }
 
+/* The rank-1 update of a pivot's full trailing triangle (BAND rows), its bounds fixed. */
+static inline void
+update_full(const double *restrict row, double *restrict next_rows)
+{
+    for (int a = 1; a <= BAND; a++) {
+        double *restrict next = next_rows + (BAND + 1) * (a - 1);
+        const double ra = row[a];
+        for (int b = a; b <= BAND; b++)
+            next[b - a] -= ra * row[b];
+    }
+}
+
 /*
  * A = U^T U (upper band) into u laid out by row, U[i][i + d] at u[(BAND + 1) i + d]:
  * right-looking, as LAPACK dpbtf2 (a pivot, its row scaled by the pivot's reciprocal,
- * then the rank-1 update of the trailing triangle, whose rows are contiguous).
+ * then the rank-1 update of the trailing triangle, whose rows are contiguous). The
+ * diagonal slot keeps the reciprocal 1 / U[i][i], which the substitutions multiply by.
  * Returns 0 if A is not positive definite (a pivot <= 0 or not a number, as dpbtrf).
  */
 static int
@@ -40,11 +53,15 @@ factor(const double *band, Py_ssize_t n, double *u)
         double *row = u + (BAND + 1) * j;
         if (!(row[0] > 0.0))
             return 0;
-        row[0] = sqrt(row[0]);
-        const double inv = 1.0 / row[0];
+        const double inv = 1.0 / sqrt(row[0]);
+        row[0] = inv;
         const int m = n - 1 - j < BAND ? (int)(n - 1 - j) : BAND;
         for (int d = 1; d <= m; d++)
             row[d] *= inv;
+        if (m == BAND) {
+            update_full(row, row + BAND + 1);
+            continue;
+        }
         for (int a = 1; a <= m; a++) {
             double *next = u + (BAND + 1) * (j + a);
             const double ra = row[a];
@@ -55,7 +72,10 @@ factor(const double *band, Py_ssize_t n, double *u)
     return 1;
 }
 
-/* x = A^{-1} b from the factor: U^T y = b forward, then U x = y backward. */
+/*
+ * x = A^{-1} b from the factor: U^T y = b forward, then U x = y backward, each row's
+ * sum in four partial sums (the backward pass was bound by one chain of 11 additions).
+ */
 static void
 substitute(const double *u, Py_ssize_t n, const double *b, double *x)
 {
@@ -64,7 +84,7 @@ substitute(const double *u, Py_ssize_t n, const double *b, double *x)
     for (Py_ssize_t j = 0; j < n; j++) {
         const double *row = u + (BAND + 1) * j;
         const int m = n - 1 - j < BAND ? (int)(n - 1 - j) : BAND;
-        const double y = x[j] / row[0];
+        const double y = x[j] * row[0];
         x[j] = y;
         for (int d = 1; d <= m; d++)
             x[j + d] -= row[d] * y;
@@ -72,10 +92,10 @@ substitute(const double *u, Py_ssize_t n, const double *b, double *x)
     for (Py_ssize_t j = n - 1; j >= 0; j--) {
         const double *row = u + (BAND + 1) * j;
         const int m = n - 1 - j < BAND ? (int)(n - 1 - j) : BAND;
-        double v = x[j];
+        double sum[4] = {x[j], 0.0, 0.0, 0.0};
         for (int d = 1; d <= m; d++)
-            v -= row[d] * x[j + d];
-        x[j] = v / row[0];
+            sum[d & 3] -= row[d] * x[j + d];
+        x[j] = ((sum[0] + sum[1]) + (sum[2] + sum[3])) * row[0];
     }
 }
 

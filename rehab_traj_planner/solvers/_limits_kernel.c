@@ -263,14 +263,33 @@ done:
 }
 
 /*
- * The log barrier sum log s_r of slacks, nan when some s_r <= 0 (outside): summed in
- * order, so every caller gets the same value for the same slacks.
+ * The log barrier sum log s_r of slacks, nan when some s_r <= 0 (outside): the log of
+ * the product of each LOG_BLOCK slacks in turn (one log instead of eight, the same sum
+ * to rounding), of each slack alone in a block whose product leaves [1e-290, 1e290].
+ * Summed in order, so every caller gets the same value for the same slacks.
  */
+#define LOG_BLOCK 8
 static double
 log_sum(const double *s, Py_ssize_t n)
 {
     double total = 0.0;
-    for (Py_ssize_t r = 0; r < n; r++) {
+    Py_ssize_t r = 0;
+    for (; r + LOG_BLOCK <= n; r += LOG_BLOCK) {
+        double product = 1.0;
+        int inside = 1;
+        for (int k = 0; k < LOG_BLOCK; k++) {
+            inside &= s[r + k] > 0.0;
+            product *= s[r + k];
+        }
+        if (!inside)
+            return NAN;
+        if (product > 1e-290 && product < 1e290)
+            total += log(product);
+        else
+            for (int k = 0; k < LOG_BLOCK; k++)
+                total += log(s[r + k]);
+    }
+    for (; r < n; r++) {
         if (!(s[r] > 0.0))
             return NAN;
         total += log(s[r]);

@@ -146,7 +146,21 @@ def test_log_barrier_is_nan_outside():
     s = np.random.default_rng(2).uniform(1e-9, 10.0, 500)
     assert _limits_kernel.log_barrier(s) == pytest.approx(np.sum(np.log(s)), rel=1e-14)
     for bad in (0.0, -1e-300, np.nan):
-        t = s.copy()
-        t[123] = bad
-        assert np.isnan(_limits_kernel.log_barrier(t))
+        for at in (123, 498):                 # inside a block of eight, and in the tail
+            t = s.copy()
+            t[at] = bad
+            assert np.isnan(_limits_kernel.log_barrier(t))
     assert _limits_kernel.log_barrier(np.empty(0)) == 0.0
+
+
+@pytest.mark.parametrize('size', [7, 8, 501])
+def test_log_barrier_of_slacks_pressed_on_their_bounds_or_far_off_them(size):
+    # Blocks whose product would underflow (eight slacks of 1e-40) or overflow sum their
+    # logs one by one.
+    rng = np.random.default_rng(size)
+    s = 10.0 ** rng.uniform(-45.0, 45.0, size)
+    assert _limits_kernel.log_barrier(s) == pytest.approx(np.sum(np.log(s)), rel=1e-13)
+    assert _limits_kernel.log_barrier(np.full(size, 1e-40)) == pytest.approx(
+        size * np.log(1e-40), rel=1e-14)
+    assert _limits_kernel.log_barrier(np.full(size, 1e40)) == pytest.approx(
+        size * np.log(1e40), rel=1e-14)
