@@ -531,7 +531,7 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
             trial.project = _projection(coarse)
             best, found = None, []
             # A run that comes within BASIN of a solution found before will end there.
-            trial.joined = lambda x: any(np.max(np.abs(x - y)) < BASIN for y in found)
+            trial.joined = lambda x: any(abs(x - y).max() < BASIN for y in found)
             for guess in coarse.guesses(True):
                 x, value, _, message = trial.solve(guess)
                 if message == 'joined':

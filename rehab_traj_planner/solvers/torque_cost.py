@@ -99,10 +99,10 @@ class TorqueCost:
         p = self.path.full(x)
         if order == 0:
             value = self.accumulate(VALUE, p)[0]
-            self._traced = p if self._trace[0] > 0.0 else None
+            self._traced = p.tobytes() if self._trace[0] > 0.0 else None
             return value, None, None, None
         # A line search's accepted trial: its value pass's node states serve again.
-        kept = self._traced is not None and np.array_equal(self._traced, p)
+        kept = self._traced is not None and self._traced == p.tobytes()
         cost, grad, hess = self.accumulate(EXACT, p, kept)
 
         def gauss_newton():
