@@ -74,20 +74,24 @@ class TorqueCost:
         self._trace = np.empty(1 + path.segments * (3 + 2 * nodes * record))
         self._traced = None
 
-    def accumulate(self, mode, p, kept=False):
+    def accumulate(self, mode, p):
         """
         Return J and, by mode, its gradient and Hessian (bands) over all control points p.
 
-        A value pass keeps its node states; an exact one with ``kept`` (at the same p)
-        reuses them.
+        A value pass keeps its crossings and node states (the kernel's trace); an exact
+        pass at the same p reads them back: the same bits, 0.8 of the work.
         """
         grad = np.zeros(self.size) if mode != VALUE else _EMPTY
         hess = np.zeros((BAND + 1, self.size)) if mode != VALUE else _EMPTY
         nodes = self.quadrature
+        key = p.tobytes()
+        kept = mode == EXACT and self._traced == key
         trace = self._trace if mode == VALUE or kept else _EMPTY
         cost = _torque_kernel.accumulate(mode, self.arm, self.muscles, p, self.path.coef,
                                          self.path.h, nodes.gauss, nodes.table, grad, hess,
                                          trace, kept)
+        if mode == VALUE:
+            self._traced = key if self._trace[0] > 0.0 else None
         return cost, grad, hess
 
     def __call__(self, x, order=2):
@@ -98,12 +102,8 @@ class TorqueCost:
         """
         p = self.path.full(x)
         if order == 0:
-            value = self.accumulate(VALUE, p)[0]
-            self._traced = p.tobytes() if self._trace[0] > 0.0 else None
-            return value, None, None, None
-        # A line search's accepted trial: its value pass's node states serve again.
-        kept = self._traced is not None and self._traced == p.tobytes()
-        cost, grad, hess = self.accumulate(EXACT, p, kept)
+            return self.accumulate(VALUE, p)[0], None, None, None
+        cost, grad, hess = self.accumulate(EXACT, p)
 
         def gauss_newton():
             return self.accumulate(GAUSS_NEWTON, p)[2][:, self.free]

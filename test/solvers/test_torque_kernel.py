@@ -118,28 +118,36 @@ def test_compiled_pass_matches_the_dynamics_model(seed, duration, with_muscles):
 
 
 @pytest.mark.parametrize('seed, duration', [(0, 1.2), (3, 3.0)])
-def test_an_exact_pass_after_a_value_pass_at_its_point_gives_the_same_bits(seed, duration):
+def test_an_exact_pass_after_a_value_pass_at_its_point_gives_the_same_bits(
+        monkeypatch, seed, duration):
     # The exact pass reads back the value pass's crossings and node states (its trace).
     rng = np.random.default_rng(seed)
     attempt = _Attempt(random_problem(rng, True, duration), uniform(7))
     cost = attempt.cost
     x = attempt.anchor + 0.1 * rng.standard_normal(attempt.anchor.size)
-    p = attempt.path.full(x)
+    y = x + 0.05 * rng.standard_normal(x.size)
+    p, q = attempt.path.full(x), attempt.path.full(y)
     assert cost.quadrature.crossings(p)[0].size > 0
     fresh = cost.accumulate(torque_cost.EXACT, p)
-    assert cost.accumulate(torque_cost.VALUE, p)[0] == fresh[0]
-    kept = cost.accumulate(torque_cost.EXACT, p, kept=True)
-    assert kept[0] == fresh[0]
-    assert np.array_equal(kept[1], fresh[1]) and np.array_equal(kept[2], fresh[2])
-    # Through the cost: a value pass at x serves the exact one at x, not at another point.
-    y = x + 0.05 * rng.standard_normal(x.size)
+    fresh_y = cost.accumulate(torque_cost.EXACT, q)
+    kept = []
+    compiled = torque_cost._torque_kernel.accumulate
+    monkeypatch.setattr(torque_cost._torque_kernel, 'accumulate',
+                        lambda *args: kept.append(args[-1]) or compiled(*args))
+    assert cost(x, 0)[0] == fresh[0]
+    at_x = cost(x)
+    assert kept[-1]
+    assert at_x[0] == fresh[0] and np.array_equal(at_x[1], fresh[1][cost.free])
+    assert np.array_equal(at_x[2], fresh[2][:, cost.free])
+    # A value pass at x serves the exact one at x only, even when it is not the last call.
     cost(x, 0)
     at_y = cost(y)
-    expected = cost.accumulate(torque_cost.EXACT, attempt.path.full(y))
-    assert at_y[0] == expected[0] and np.array_equal(at_y[1], expected[1][cost.free])
+    assert not kept[-1]
+    assert at_y[0] == fresh_y[0] and np.array_equal(at_y[2], fresh_y[2][:, cost.free])
     cost(x, 0)
-    at_x = cost(x)
-    assert at_x[0] == fresh[0] and np.array_equal(at_x[2], fresh[2][:, cost.free])
+    cost.accumulate(torque_cost.VALUE, q)
+    value = cost.accumulate(torque_cost.EXACT, p)[0]
+    assert value == fresh[0] and not kept[-1]
 
 
 def test_a_value_pass_without_room_for_its_trace_keeps_none():
