@@ -14,10 +14,15 @@
  * segment s depends on points s .. s + 5 only, the 12 local variables. The Hessian is
  * returned in LAPACK upper band storage, BAND = 11 superdiagonals.
  */
+#define _POSIX_C_SOURCE 200809L
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <string.h>
+#include <stdlib.h>
+#include <pthread.h>
+#include <unistd.h>
+#include <time.h>
 
 #define WIDTH 6
 #define LOCAL 12
@@ -26,6 +31,8 @@
 #define MAX_MUSCLES 16
 #define SAMPLES 9                            /* samples per segment bracketing crossings */
 #define MAX_CROSSINGS (MAX_MUSCLES * (SAMPLES - 1))
+#define PARALLEL_SEGMENTS 32   /* a pass over this many segments runs as two halves */
+static Py_ssize_t split_segments = PARALLEL_SEGMENTS;   /* (set_split) */
 #define STATE 10        /* a node's record in a value pass's trace: z, sin and cos of the
                            elbow, tau; then each muscle's growth */
 
@@ -387,7 +394,16 @@ release(Call *call)
         PyBuffer_Release(&call->bufs[i]);
 }
 
+/* What the segments of one pass share: the points, the spline, its nodes, the mode. */
+typedef struct {
+    const double *p, *coef, *hs, *xg, *wg, *table;
+    int nodes, mode, kept;
+    Py_ssize_t stride;          /* of the trace's node records */
+} Pass;
+
 /*
+ * Segments from .. to - 1 of a pass, their sums added to grad and hess; returns their J.
+ * grad and hess hold the variables from 2 from on (hess: width columns in band storage).
  * Compiled twice, for AVX2 and for baseline x86-64, with everything it calls inlined
  * (flatten); the loader picks one for the CPU. Contraction stays off (-std=c99) and no
  * sum is reordered, so both give the same bits; AVX2 only widens the vector loops (the
@@ -396,6 +412,246 @@ release(Call *call)
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && defined(__ELF__)
 __attribute__((target_clones("avx2", "default"), flatten))
 #endif
+static double
+segment_pass(const Call *call, const Pass *pass, Py_ssize_t from, Py_ssize_t to, double *grad,
+             double *hess, Py_ssize_t width, double *trace, Py_ssize_t *at_io, Py_ssize_t room,
+             int *tracing_io)
+{
+    const Py_ssize_t first = 2 * from;
+    const double *p = pass->p, *coef = pass->coef, *hs = pass->hs, *xg = pass->xg;
+    const double *wg = pass->wg, *table = pass->table;
+    const int nodes = pass->nodes, mode = pass->mode, kept = pass->kept;
+    const Py_ssize_t stride = pass->stride;
+    double cost = 0.0, xs[MAX_CROSSINGS + 2], bas[ORDERS][WIDTH];
+    int ms[MAX_CROSSINGS];
+    Py_ssize_t at = *at_io;
+    int tracing = *tracing_io;
+    for (Py_ssize_t s = from; s < to; s++) {
+        const double *loc = p + 2 * s, *c = coef + s * WIDTH * WIDTH, h = hs[s];
+        /* Gauss nodes on the whole segment, or on each piece between crossings */
+        int crossings;
+        if (kept) {
+            crossings = (int)trace[at++];
+            for (int k = 0; k < crossings; k++) {
+                xs[k + 1] = trace[at++];
+                ms[k] = (int)trace[at++];
+            }
+        } else {
+            crossings = segment_crossings(&call->mus, loc, c, xs + 1, ms);
+            if (tracing && at + 1 + 2 * crossings + (crossings + 1) * nodes * stride > room)
+                tracing = 0;                         /* no room: J alone, not kept */
+            if (tracing) {
+                trace[at++] = crossings;
+                for (int k = 0; k < crossings; k++) {
+                    trace[at++] = xs[k + 1];
+                    trace[at++] = ms[k];
+                }
+            }
+        }
+        xs[0] = 0.0;
+        xs[crossings + 1] = 1.0;
+        double g_seg[LOCAL] = {0.0}, h_seg[LOCAL][LOCAL] = {{0.0}};
+        for (int k = 0; k <= crossings; k++) {
+            const double lo = xs[k], width = xs[k + 1] - xs[k];
+            if (width < 1e-12)
+                continue;
+            for (int i = 0; i < nodes; i++) {
+                const double (*at_node)[WIDTH] = (const double (*)[WIDTH])bas;
+                if (crossings == 0)      /* the nodes of the whole segment: tabulated */
+                    at_node = (const double (*)[WIDTH])(table + (s * nodes + i) * ORDERS * WIDTH);
+                else
+                    basis_at(c, h, lo + width * xg[i], bas);
+                double *record = kept || tracing ? trace + at : NULL;
+                if (record != NULL)
+                    at += stride;
+                cost += add_node(mode, &call->arm, &call->mus, at_node, loc, width * h * wg[i],
+                                 g_seg, h_seg, record, kept);
+            }
+        }
+        if (mode == VALUE)
+            continue;
+        if (mode == EXACT)
+            for (int k = 0; k < crossings; k++) {
+                basis_at(c, h, xs[k + 1], bas);
+                add_crossing(&call->arm, &call->mus, (const double (*)[WIDTH])bas, loc, ms[k],
+                             h_seg);
+            }
+        /* the segment's sums onto its variables 2 s .. 2 s + 11 */
+        for (int row = 0; row < LOCAL; row++) {
+            grad[2 * s + row - first] += g_seg[row];
+            for (int col = row; col < LOCAL; col++)
+                hess[(BAND + row - col) * width + 2 * s + col - first] += h_seg[row][col];
+        }
+    }
+    *at_io = at;
+    *tracing_io = tracing;
+    return cost;
+}
+
+/*
+ * The second half of a long pass runs on one worker thread (POSIX threads), started at
+ * the first such pass. It polls SPIN_TIME for the next half, then sleeps; a fork's child
+ * starts its own (pthread_atfork; a fork's child has no threads but the forking one).
+ * Kernel calls hold the GIL, so one runs at a time and one worker serves them all. With
+ * one thread (set_threads(1), REHAB_PLANNER_THREADS=1, one CPU) the halves run one after
+ * the other: the same sums, the same bits.
+ */
+typedef struct {
+    const Call *call;
+    const Pass *pass;
+    Py_ssize_t from, to;
+    double *grad, *hess;
+    Py_ssize_t width;
+    double *trace;
+    Py_ssize_t at, room;
+    int tracing;
+    double cost;
+} Half;
+
+static void
+run_half(Half *half)
+{
+    half->cost = segment_pass(half->call, half->pass, half->from, half->to, half->grad,
+                              half->hess, half->width, half->trace, &half->at, half->room,
+                              &half->tracing);
+}
+
+
+static struct {
+    pthread_mutex_t lock;
+    pthread_cond_t wake, finished;
+    Half *task;                 /* the half handed over, NULL when none */
+    int busy;                   /* from the hand-over until the worker is done */
+    int started;                /* the worker runs in this process */
+    int wanted;                 /* threads a pass may use: 1 or 2 */
+} worker = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER, PTHREAD_COND_INITIALIZER,
+            NULL, 0, 0, 1};
+
+#define SPIN_TIME 5e-4     /* s: a thread polls this long for the other, then sleeps */
+
+static double
+now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+
+static inline void
+relax(void)
+{
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#endif
+}
+
+static void *
+worker_main(void *unused)
+{
+    (void)unused;
+    for (;;) {
+        Half *task = NULL;
+        const double until = now() + SPIN_TIME;
+        for (int i = 0; task == NULL; i++) {
+            task = __atomic_load_n(&worker.task, __ATOMIC_ACQUIRE);
+            if (task == NULL) {
+                relax();
+                if ((i & 63) == 63 && now() > until)
+                    break;
+            }
+        }
+        if (task == NULL) {
+            pthread_mutex_lock(&worker.lock);
+            while ((task = worker.task) == NULL)
+                pthread_cond_wait(&worker.wake, &worker.lock);
+            pthread_mutex_unlock(&worker.lock);
+        }
+        run_half(task);
+        pthread_mutex_lock(&worker.lock);
+        __atomic_store_n(&worker.task, NULL, __ATOMIC_RELEASE);
+        __atomic_store_n(&worker.busy, 0, __ATOMIC_RELEASE);
+        pthread_cond_signal(&worker.finished);
+        pthread_mutex_unlock(&worker.lock);
+    }
+    return NULL;
+}
+
+/* A fork's child has no worker (threads do not survive fork): it starts its own. */
+static void
+forked_child(void)
+{
+    pthread_mutex_init(&worker.lock, NULL);
+    pthread_cond_init(&worker.wake, NULL);
+    pthread_cond_init(&worker.finished, NULL);
+    worker.task = NULL;
+    worker.busy = 0;
+    worker.started = 0;
+}
+
+/* Hand a half to the worker, starting it if need be; 0 if there is none to take it. */
+static int
+submit(Half *half)
+{
+    if (worker.wanted < 2)
+        return 0;
+    if (!worker.started) {
+        pthread_t thread;
+        pthread_attr_t attr;
+        if (pthread_attr_init(&attr) != 0)
+            return 0;
+        pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+        const int failed = pthread_create(&thread, &attr, worker_main, NULL);
+        pthread_attr_destroy(&attr);
+        if (failed) {
+            worker.wanted = 1;
+            return 0;
+        }
+        worker.started = 1;
+    }
+    pthread_mutex_lock(&worker.lock);
+    __atomic_store_n(&worker.busy, 1, __ATOMIC_RELEASE);
+    __atomic_store_n(&worker.task, half, __ATOMIC_RELEASE);
+    pthread_cond_signal(&worker.wake);
+    pthread_mutex_unlock(&worker.lock);
+    return 1;
+}
+
+/* Wait until the worker is done with the half it was handed. */
+static void
+wait_for_worker(void)
+{
+    const double until = now() + SPIN_TIME;
+    for (int i = 0; __atomic_load_n(&worker.busy, __ATOMIC_ACQUIRE); i++) {
+        relax();
+        if ((i & 63) == 63 && now() > until)
+            break;
+    }
+    pthread_mutex_lock(&worker.lock);
+    while (__atomic_load_n(&worker.busy, __ATOMIC_ACQUIRE))
+        pthread_cond_wait(&worker.finished, &worker.lock);
+    pthread_mutex_unlock(&worker.lock);
+}
+
+/* The second half's sums, zeroed: one buffer, grown as needed (calls hold the GIL). */
+static double *scratch = NULL;
+static Py_ssize_t scratch_room = 0;
+
+static int
+scratch_for(Py_ssize_t doubles)
+{
+    if (doubles > scratch_room) {
+        double *grown = realloc(scratch, (size_t)doubles * sizeof(double));
+        if (grown == NULL) {
+            PyErr_NoMemory();
+            return -1;
+        }
+        scratch = grown;
+        scratch_room = doubles;
+    }
+    memset(scratch, 0, (size_t)doubles * sizeof(double));
+    return 0;
+}
+
 static PyObject *
 accumulate(PyObject *Py_UNUSED(self), PyObject *args)
 {
@@ -440,64 +696,43 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
     const double *wg = xg + nodes, *table = b[8].buf;
     double *grad = b[6].buf, *hess = b[7].buf;
     const int mode = call.mode;
-    double cost = 0.0, xs[MAX_CROSSINGS + 2], bas[ORDERS][WIDTH];
-    int ms[MAX_CROSSINGS];
-    for (Py_ssize_t s = 0; s < segments; s++) {
-        const double *loc = p + 2 * s, *c = coef + s * WIDTH * WIDTH, h = hs[s];
-        /* Gauss nodes on the whole segment, or on each piece between crossings */
-        int crossings;
-        if (kept) {
-            crossings = (int)trace[at++];
-            for (int k = 0; k < crossings; k++) {
-                xs[k + 1] = trace[at++];
-                ms[k] = (int)trace[at++];
-            }
-        } else {
-            crossings = segment_crossings(&call.mus, loc, c, xs + 1, ms);
-            if (tracing && at + 1 + 2 * crossings + (crossings + 1) * nodes * stride > room)
-                tracing = 0;                         /* no room: J alone, not kept */
-            if (tracing) {
-                trace[at++] = crossings;
-                for (int k = 0; k < crossings; k++) {
-                    trace[at++] = xs[k + 1];
-                    trace[at++] = ms[k];
-                }
-            }
+    Pass pass = {p, coef, hs, xg, wg, table, nodes, mode, kept, stride};
+    double cost;
+    if (segments < split_segments) {
+        cost = segment_pass(&call, &pass, 0, segments, grad, hess, size, trace, &at, room,
+                            &tracing);
+    } else {
+        /* Two halves side by side (the second on the worker thread, if there is one),
+         * the second into its own sums, then added: the same bits either way. Each half
+         * keeps its own part of the trace. */
+        const Py_ssize_t half = segments / 2, lo2 = 2 * half, width = size - lo2;
+        const Py_ssize_t split = 1 + (room - 1) / 2;
+        double *g2 = NULL, *h2 = NULL;
+        if (mode != VALUE) {
+            if (scratch_for(width * (BAND + 2)) < 0)
+                goto done;
+            g2 = scratch;
+            h2 = scratch + width;
         }
-        xs[0] = 0.0;
-        xs[crossings + 1] = 1.0;
-        double g_seg[LOCAL] = {0.0}, h_seg[LOCAL][LOCAL] = {{0.0}};
-        for (int k = 0; k <= crossings; k++) {
-            const double lo = xs[k], width = xs[k + 1] - xs[k];
-            if (width < 1e-12)
-                continue;
-            for (int i = 0; i < nodes; i++) {
-                const double (*at_node)[WIDTH] = (const double (*)[WIDTH])bas;
-                if (crossings == 0)      /* the nodes of the whole segment: tabulated */
-                    at_node = (const double (*)[WIDTH])(table + (s * nodes + i) * ORDERS * WIDTH);
-                else
-                    basis_at(c, h, lo + width * xg[i], bas);
-                double *record = kept || tracing ? trace + at : NULL;
-                if (record != NULL)
-                    at += stride;
-                cost += add_node(mode, &call.arm, &call.mus, at_node, loc, width * h * wg[i],
-                                 g_seg, h_seg, record, kept);
-            }
+        Half second = {&call, &pass, half, segments, g2, h2, width, trace, split, room, tracing,
+                       0.0};
+        const int shared = submit(&second);
+        double c1 = segment_pass(&call, &pass, 0, half, grad, hess, size, trace, &at, split,
+                                 &tracing);
+        if (shared)
+            wait_for_worker();
+        else
+            run_half(&second);
+        cost = c1 + second.cost;
+        if (mode != VALUE) {
+            for (Py_ssize_t i = 0; i < width; i++)
+                grad[lo2 + i] += g2[i];
+            for (int d = 0; d <= BAND; d++)
+                for (Py_ssize_t i = 0; i < width; i++)
+                    hess[d * size + lo2 + i] += h2[d * width + i];
         }
-        if (mode == VALUE)
-            continue;
-        if (mode == EXACT)
-            for (int k = 0; k < crossings; k++) {
-                basis_at(c, h, xs[k + 1], bas);
-                add_crossing(&call.arm, &call.mus, (const double (*)[WIDTH])bas, loc, ms[k],
-                             h_seg);
-            }
-        /* the segment's sums onto its variables 2 s .. 2 s + 11 */
-        for (int row = 0; row < LOCAL; row++) {
-            grad[2 * s + row] += g_seg[row];
-            for (int col = row; col < LOCAL; col++)
-                hess[(BAND + row - col) * size + 2 * s + col] += h_seg[row][col];
-        }
+        tracing = tracing && second.tracing;
+        at = second.at;
     }
     if (call.mode == VALUE && room > 0)
         trace[0] = tracing ? (double)at : -1.0;
@@ -577,6 +812,40 @@ done:
     return result;
 }
 
+static PyObject *
+set_threads(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    int threads;
+    if (!PyArg_ParseTuple(args, "i", &threads))
+        return NULL;
+    if (threads != 1 && threads != 2) {
+        PyErr_SetString(PyExc_ValueError, "threads: 1 or 2");
+        return NULL;
+    }
+    worker.wanted = threads;
+    Py_RETURN_NONE;
+}
+
+static PyObject *
+set_split(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_ssize_t segments;
+    if (!PyArg_ParseTuple(args, "n", &segments))
+        return NULL;
+    if (segments < 2) {
+        PyErr_SetString(PyExc_ValueError, "segments: at least 2");
+        return NULL;
+    }
+    split_segments = segments;
+    Py_RETURN_NONE;
+}
+
+static PyObject *
+threads(PyObject *Py_UNUSED(self), PyObject *Py_UNUSED(args))
+{
+    return PyLong_FromLong(worker.wanted);
+}
+
 static PyMethodDef methods[] = {
     {"accumulate", accumulate, METH_VARARGS,
      "accumulate(mode, arm, muscles, p, coef, h, gauss, table, grad, hess[, trace, kept])\n"
@@ -587,6 +856,13 @@ static PyMethodDef methods[] = {
      "qdd, sin and cos of the elbow, tau and muscle growths to trace (doubles; trace[0]:\n"
      "the doubles used, -1 if it had no room); an exact pass with kept true reads them\n"
      "back instead of computing them again: for the same p, the same bits."},
+    {"set_threads", set_threads, METH_VARARGS,
+     "set_threads(n): passes over PARALLEL_SEGMENTS segments or more use n threads (1 or\n"
+     "2), with the same bits either way."},
+    {"set_split", set_split, METH_VARARGS,
+     "set_split(segments): passes over this many segments or more run as two halves\n"
+     "(PARALLEL_SEGMENTS by default; each half's sums apart, then added)."},
+    {"threads", threads, METH_NOARGS, "threads() -> the threads a long pass uses."},
     {"node_basis", node_basis, METH_VARARGS,
      "node_basis(coef, h, gauss, table): the basis d^m B / dt^m (m < 3) at every\n"
      "segment's Gauss nodes, (N, nodes, 3, 6), for accumulate."},
@@ -608,9 +884,15 @@ static struct PyModuleDef module = {
 PyMODINIT_FUNC
 PyInit__torque_kernel(void)
 {
+    /* Two threads where there are two CPUs, unless REHAB_PLANNER_THREADS=1 */
+    const char *wanted = getenv("REHAB_PLANNER_THREADS");
+    worker.wanted = sysconf(_SC_NPROCESSORS_ONLN) >= 2 && !(wanted && strcmp(wanted, "1") == 0)
+                    ? 2 : 1;
+    pthread_atfork(NULL, NULL, forked_child);
     PyObject *m = PyModule_Create(&module);
     if (m != NULL && (PyModule_AddIntConstant(m, "MAX_CROSSINGS", MAX_CROSSINGS) < 0
-                      || PyModule_AddIntConstant(m, "STATE", STATE) < 0)) {
+                      || PyModule_AddIntConstant(m, "STATE", STATE) < 0
+                      || PyModule_AddIntConstant(m, "PARALLEL_SEGMENTS", PARALLEL_SEGMENTS) < 0)) {
         Py_DECREF(m);
         return NULL;
     }

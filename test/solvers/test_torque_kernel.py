@@ -1,5 +1,7 @@
 """The compiled pass of the spline torque cost (_torque_kernel.c) against model.dynamics."""
 
+import multiprocessing
+
 import numpy as np
 import pytest
 from rehab_traj_planner.model.arm import ArmParameters
@@ -8,7 +10,7 @@ from rehab_traj_planner.model.dynamics import inverse_dynamics, inverse_dynamics
 from rehab_traj_planner.model.muscles import PAPER_F0, passive_force, PassiveMuscles
 from rehab_traj_planner.model.patient import FLEXOR_TIGHTNESS, NORMAL
 from rehab_traj_planner.model.postures import POSTURES
-from rehab_traj_planner.solvers import torque_cost
+from rehab_traj_planner.solvers import _torque_kernel, torque_cost
 from rehab_traj_planner.solvers._torque_kernel import accumulate, crossings, node_basis
 from rehab_traj_planner.solvers.fast import _Attempt
 from rehab_traj_planner.solvers.problem import ReachProblem
@@ -148,6 +150,73 @@ def test_an_exact_pass_after_a_value_pass_at_its_point_gives_the_same_bits(
     cost.accumulate(torque_cost.VALUE, q)
     value = cost.accumulate(torque_cost.EXACT, p)[0]
     assert value == fresh[0] and not kept[-1]
+
+
+@pytest.fixture
+def kernel_settings():
+    """Restore the kernel's threads and split after a test."""
+    threads = _torque_kernel.threads()
+    yield
+    _torque_kernel.set_threads(threads)
+    _torque_kernel.set_split(_torque_kernel.PARALLEL_SEGMENTS)
+
+
+def _long_pass_point(seed=5, segments=3 * _torque_kernel.PARALLEL_SEGMENTS):
+    """Return a cost on enough segments for two halves, and a point whose path crosses l0."""
+    rng = np.random.default_rng(seed)
+    attempt = _Attempt(random_problem(rng, True, 6.0), uniform(segments))
+    x = attempt.anchor + 0.1 * rng.standard_normal(attempt.anchor.size)
+    assert attempt.cost.quadrature.crossings(attempt.path.full(x))[0].size > 2
+    return attempt.cost, x
+
+
+def _every_mode(cost, x):
+    """Return J alone, then J, gradient, Hessian (from the value pass) and Gauss-Newton."""
+    value = cost(x, 0)[0]
+    terms = cost(x)
+    return value, terms[0], terms[1], terms[2], terms[3]()
+
+
+def test_a_long_pass_in_two_halves_is_the_pass_in_one(kernel_settings):
+    # The second half's sums apart, then added: the same J and derivatives to rounding.
+    cost, x = _long_pass_point()
+    halves = _every_mode(cost, x)
+    _torque_kernel.set_split(10 ** 9)
+    whole = _every_mode(cost, x)
+    assert halves[0] == pytest.approx(whole[0], rel=1e-13)
+    assert halves[1] == pytest.approx(whole[1], rel=1e-13)
+    for a, b in zip(halves[2:], whole[2:]):
+        assert np.max(np.abs(a - b)) <= 1e-12 * np.max(np.abs(b))
+    # The halves' sums are added in another order: not the same bits (else one pass ran).
+    assert halves[1] != whole[1] or not np.array_equal(halves[3], whole[3])
+
+
+def test_a_long_pass_gives_the_same_bits_with_one_thread_or_two(kernel_settings):
+    cost, x = _long_pass_point(6)
+    _torque_kernel.set_threads(2)
+    two = _every_mode(cost, x)
+    _torque_kernel.set_threads(1)
+    one = _every_mode(cost, x)
+    assert two[0] == one[0] and two[1] == one[1]
+    assert all(np.array_equal(a, b) for a, b in zip(two[2:], one[2:]))
+    with pytest.raises(ValueError, match='1 or 2'):
+        _torque_kernel.set_threads(3)
+    with pytest.raises(ValueError, match='at least 2'):
+        _torque_kernel.set_split(1)
+
+
+def _plan_cost(seed):
+    cost, x = _long_pass_point(seed)
+    return cost(x)[0]
+
+
+def test_a_forked_process_plans_with_its_own_worker(kernel_settings):
+    # Threads do not survive fork: the child must not wait for the parent's worker.
+    _torque_kernel.set_threads(2)
+    here = _plan_cost(7)
+    with multiprocessing.get_context('fork').Pool(1) as pool:
+        there = pool.apply_async(_plan_cost, (7,)).get(timeout=60)
+    assert there == here
 
 
 def test_a_value_pass_without_room_for_its_trace_keeps_none():
