@@ -31,7 +31,8 @@
 #define MAX_MUSCLES 16
 #define SAMPLES 9                            /* samples per segment bracketing crossings */
 #define MAX_CROSSINGS (MAX_MUSCLES * (SAMPLES - 1))
-#define PARALLEL_SEGMENTS 32   /* a pass over this many segments runs as two halves */
+#define PARALLEL_SEGMENTS 128  /* a pass over this many segments runs as two halves; from
+                                  32, the worker's polling slowed short reaches' ROS replies */
 static Py_ssize_t split_segments = PARALLEL_SEGMENTS;   /* (set_split) */
 #define STATE 10        /* a node's record in a value pass's trace: z, sin and cos of the
                            elbow, tau; then each muscle's growth */
