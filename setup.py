@@ -28,12 +28,14 @@ setup(
     # The hot loops of the fast solver, compiled: the torque cost's pass over the
     # segments, the limits' rows, the interior point's vector work and the spline's
     # segment polynomials (solvers/_torque_kernel.c, _limits_kernel.c,
-    # _interior_kernel.c, _spline_kernel.c).
+    # _interior_kernel.c, _spline_kernel.c). The torque kernel's worker thread needs
+    # POSIX threads (-pthread; in libc itself from glibc 2.34).
     ext_modules=[Extension(f'rehab_traj_planner.solvers.{name}',
                            [f'rehab_traj_planner/solvers/{name}.c'],
-                           extra_compile_args=['-O3', '-std=c99'])
-                 for name in ('_torque_kernel', '_limits_kernel', '_interior_kernel',
-                              '_spline_kernel')],
+                           extra_compile_args=['-O3', '-std=c99'] + threads,
+                           extra_link_args=threads)
+                 for name, threads in (('_torque_kernel', ['-pthread']), ('_limits_kernel', []),
+                                       ('_interior_kernel', []), ('_spline_kernel', []))],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='rehab_traj_planner developers',
