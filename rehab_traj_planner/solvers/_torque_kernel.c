@@ -659,10 +659,11 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
     Call call = {0};
     Py_buffer *b = call.bufs;
     int kept = 0;
+    Py_ssize_t split = 0;
     b[9].buf = NULL;
     b[9].len = 0;
-    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*y*w*w*|w*p", &call.mode, &b[0], &b[1], &b[2],
-                          &b[3], &b[4], &b[5], &b[8], &b[6], &b[7], &b[9], &kept))
+    if (!PyArg_ParseTuple(args, "iy*y*y*y*y*y*y*w*w*|w*pn", &call.mode, &b[0], &b[1], &b[2],
+                          &b[3], &b[4], &b[5], &b[8], &b[6], &b[7], &b[9], &kept, &split))
         return NULL;
     call.held = PyTuple_GET_SIZE(args) > 10 ? 10 : 9;
     /* arm, muscles, p (N + 5, 2), coef (N, 6, 6), h (N), gauss (x then w), table (the
@@ -699,7 +700,7 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
     const int mode = call.mode;
     Pass pass = {p, coef, hs, xg, wg, table, nodes, mode, kept, stride};
     double cost;
-    if (segments < split_segments) {
+    if (segments < (split > 0 ? split : split_segments)) {
         cost = segment_pass(&call, &pass, 0, segments, grad, hess, size, trace, &at, room,
                             &tracing);
     } else {
@@ -849,14 +850,15 @@ threads(PyObject *Py_UNUSED(self), PyObject *Py_UNUSED(args))
 
 static PyMethodDef methods[] = {
     {"accumulate", accumulate, METH_VARARGS,
-     "accumulate(mode, arm, muscles, p, coef, h, gauss, table, grad, hess[, trace, kept])\n"
-     "-> J\n\n"
+     "accumulate(mode, arm, muscles, p, coef, h, gauss, table, grad, hess[, trace, kept,\n"
+     "split]) -> J\n\n"
      "Return J and add, for mode 1 (exact), its gradient and Hessian, for mode 2 the\n"
      "Gauss-Newton Hessian, to grad and hess (upper band storage); table is\n"
      "node_basis's. A value pass (mode 0) writes its crossings and each node's q, qd,\n"
      "qdd, sin and cos of the elbow, tau and muscle growths to trace (doubles; trace[0]:\n"
      "the doubles used, -1 if it had no room); an exact pass with kept true reads them\n"
-     "back instead of computing them again: for the same p, the same bits."},
+     "back instead of computing them again: for the same p, the same bits. split > 0\n"
+     "replaces set_split's segments for this pass."},
     {"set_threads", set_threads, METH_VARARGS,
      "set_threads(n): passes over PARALLEL_SEGMENTS segments or more use n threads (1 or\n"
      "2), with the same bits either way."},

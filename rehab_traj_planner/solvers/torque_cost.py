@@ -7,8 +7,8 @@ J is integrated by Gauss-Legendre quadrature on each segment, split at the
 times where a muscle crosses l = l0, so the kink of eq. (12) is integrated
 exactly; the exact Hessian carries the moving split points' term. The pass
 over the segments is compiled (_torque_kernel.c); a pass over PARALLEL_SEGMENTS
-segments or more runs as two halves, the second on a worker thread where there
-are two CPUs (REHAB_PLANNER_THREADS=1, or _torque_kernel.set_threads(1): one
+segments or more (LONG_SPLIT on a reach of LONG_REACH or more) runs as two halves,
+the second on a worker thread where there are two CPUs (REHAB_PLANNER_THREADS=1, or _torque_kernel.set_threads(1): one
 thread), with the same bits either way.
 """
 
@@ -21,6 +21,10 @@ NODES = 5                 # Gauss nodes per segment (or per piece) of a reach un
 #                           (4 would err by up to 5e-7 in J on the paper's reaches),
 SLOW_NODES = 4            # ... and of a slower one: J within 3e-8 of 8 nodes' (sweep seeds
 SLOW_REACH = 2.0          # ... 10 and 11), 10 % less time a plan; s
+LONG_REACH = 6.4          # s: a reach this slow has its passes split in two from
+LONG_SPLIT = 16           # ... this many segments, its coarse ones too (the kernel's
+#                           default, PARALLEL_SEGMENTS, is for any reach: splitting short
+#                           reaches' passes slowed their ROS replies, see _torque_kernel.c)
 VALUE, EXACT, GAUSS_NEWTON = 0, 1, 2   # what the compiled pass adds up
 _EMPTY = np.empty(0)
 
@@ -76,6 +80,7 @@ class TorqueCost:
         nodes, record = self.quadrature.gauss.size // 2, _torque_kernel.STATE + len(self.muscles)
         self._trace = np.empty(1 + path.segments * (3 + 2 * nodes * record))
         self._traced = None
+        self._split = LONG_SPLIT if path.problem.duration >= LONG_REACH else 0   # 0: default
 
     def accumulate(self, mode, p):
         """
@@ -92,7 +97,7 @@ class TorqueCost:
         trace = self._trace if mode == VALUE or kept else _EMPTY
         cost = _torque_kernel.accumulate(mode, self.arm, self.muscles, p, self.path.coef,
                                          self.path.h, nodes.gauss, nodes.table, grad, hess,
-                                         trace, kept)
+                                         trace, kept, self._split)
         if mode == VALUE:
             self._traced = key if self._trace[0] > 0.0 else None
         return cost, grad, hess

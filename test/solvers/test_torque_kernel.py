@@ -135,7 +135,7 @@ def test_an_exact_pass_after_a_value_pass_at_its_point_gives_the_same_bits(
     kept = []
     compiled = torque_cost._torque_kernel.accumulate
     monkeypatch.setattr(torque_cost._torque_kernel, 'accumulate',
-                        lambda *args: kept.append(args[-1]) or compiled(*args))
+                        lambda *args: kept.append(args[11]) or compiled(*args))
     assert cost(x, 0)[0] == fresh[0]
     at_x = cost(x)
     assert kept[-1]
@@ -203,6 +203,23 @@ def test_a_long_pass_gives_the_same_bits_with_one_thread_or_two(kernel_settings)
         _torque_kernel.set_threads(3)
     with pytest.raises(ValueError, match='at least 2'):
         _torque_kernel.set_split(1)
+
+
+@pytest.mark.parametrize('duration, split', [(torque_cost.LONG_REACH, torque_cost.LONG_SPLIT),
+                                             (0.9 * torque_cost.LONG_REACH, 0)])
+def test_only_long_reaches_split_their_short_passes(monkeypatch, duration, split):
+    # A long reach's coarse passes (16-47 segments) run in two halves too; a shorter
+    # reach's passes keep the kernel's default (PARALLEL_SEGMENTS), which spares the
+    # short reaches' ROS replies the worker's polling.
+    rng = np.random.default_rng(8)
+    attempt = _Attempt(random_problem(rng, True, duration), uniform(24))
+    calls = []
+    compiled = torque_cost._torque_kernel.accumulate
+    monkeypatch.setattr(torque_cost._torque_kernel, 'accumulate',
+                        lambda *args: calls.append(args[12]) or compiled(*args))
+    attempt.cost(attempt.anchor, 0)
+    attempt.cost(attempt.anchor)
+    assert calls == [split, split]
 
 
 def _plan_cost(seed):
