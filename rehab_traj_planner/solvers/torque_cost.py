@@ -7,9 +7,10 @@ J is integrated by Gauss-Legendre quadrature on each segment, split at the
 times where a muscle crosses l = l0, so the kink of eq. (12) is integrated
 exactly; the exact Hessian carries the moving split points' term. The pass
 over the segments is compiled (_torque_kernel.c); a pass over PARALLEL_SEGMENTS
-segments or more (LONG_SPLIT on a reach of LONG_REACH or more) runs as two halves,
-the second on a worker thread where there are two CPUs (REHAB_PLANNER_THREADS=1, or _torque_kernel.set_threads(1): one
-thread), with the same bits either way.
+segments or more (LONG_SPLIT on a reach of LONG_REACH or more) runs as two
+halves, the second on a worker thread where there are two CPUs
+(REHAB_PLANNER_THREADS=1, or _torque_kernel.set_threads(1): one thread), with
+the same bits either way.
 """
 
 import numpy as np
