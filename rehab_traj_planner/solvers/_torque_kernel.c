@@ -31,11 +31,11 @@
 #define MAX_MUSCLES 16
 #define SAMPLES 9                            /* samples per segment bracketing crossings */
 #define MAX_CROSSINGS (MAX_MUSCLES * (SAMPLES - 1))
+#define STATE 10        /* a node's record in a value pass's trace: z, sin and cos of the
+                           elbow, tau; then each muscle's growth */
 #define PARALLEL_SEGMENTS 128  /* a pass over this many segments runs as two halves; from
                                   32, the worker's polling slowed short reaches' ROS replies */
 static Py_ssize_t split_segments = PARALLEL_SEGMENTS;   /* (set_split) */
-#define STATE 10        /* a node's record in a value pass's trace: z, sin and cos of the
-                           elbow, tau; then each muscle's growth */
 
 enum { VALUE = 0, EXACT = 1, GAUSS_NEWTON = 2 };
 
@@ -54,6 +54,23 @@ typedef struct {
     double s2, c2;
 } Elbow;
 
+/* M(q) of eq. (4) from cos q2: m00, m01 = m10, m11 */
+static inline void
+mass(const Arm *arm, double c2, double m[3])
+{
+    m[0] = arm->alpha + 2.0 * arm->beta * c2;
+    m[1] = arm->delta + arm->beta * c2;
+    m[2] = arm->delta;
+}
+
+/* l - l0 of muscle k at joint angles q (eq. 10: l = j . q + d) */
+static inline double
+stretch_of(const Muscles *mus, int k, const double q[2])
+{
+    const double *j = mus->lever[k];
+    return j[0] * q[0] + j[1] * q[1] + mus->offset[k] - mus->l0[k];
+}
+
 /* tau of eq. (3) and each muscle's exp(rate stretch) of eq. (12) (1 while slack) */
 static void
 torque(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e, double tau[2],
@@ -61,14 +78,16 @@ torque(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e, do
 {
     const double b = arm->beta, s2 = e->s2, c2 = e->c2;
     const double w1 = z[2], w2 = z[3], a1 = z[4], a2 = z[5];
-    const double m00 = arm->alpha + 2.0 * b * c2, m01 = arm->delta + b * c2, m11 = arm->delta;
+    double m[3];
+    mass(arm, c2, m);
+    const double m00 = m[0], m01 = m[1], m11 = m[2];
     /* eqs. (4)-(6): M qdd + C qd + B qd */
     tau[0] = m00 * a1 + m01 * a2 + arm->b[0] * w1 + arm->b[1] * w2 - b * s2 * (2.0 * w1 * w2 + w2 * w2);
     tau[1] = m01 * a1 + m11 * a2 + arm->b[2] * w1 + arm->b[3] * w2 + b * s2 * w1 * w1;
     /* eq. (12); tau_muscles = -(dl/dq)^T F */
     for (int k = 0; k < mus->count; k++) {
         const double *j = mus->lever[k];
-        const double stretch = j[0] * z[0] + j[1] * z[1] + mus->offset[k] - mus->l0[k];
+        const double stretch = stretch_of(mus, k, z);
         growth[k] = stretch > 0.0 ? exp(mus->rate[k] * stretch) : 1.0;   /* exp(0) */
         const double force = mus->gain[k] * (growth[k] - 1.0);
         tau[0] += force * j[0];
@@ -83,7 +102,9 @@ partials(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e,
 {
     const double b = arm->beta, s2 = e->s2, c2 = e->c2;
     const double w1 = z[2], w2 = z[3], a1 = z[4], a2 = z[5];
-    const double m00 = arm->alpha + 2.0 * b * c2, m01 = arm->delta + b * c2, m11 = arm->delta;
+    double m[3];
+    mass(arm, c2, m);
+    const double m00 = m[0], m01 = m[1], m11 = m[2];
     d[0][0] = 0.0;
     d[1][0] = 0.0;
     d[0][1] = -b * s2 * (2.0 * a1 + a2) - b * c2 * (2.0 * w1 * w2 + w2 * w2);
@@ -98,7 +119,7 @@ partials(const Arm *arm, const Muscles *mus, const double z[6], const Elbow *e,
     d[1][5] = m11;
     for (int k = 0; k < mus->count; k++) {
         const double *j = mus->lever[k];
-        const double stretch = j[0] * z[0] + j[1] * z[1] + mus->offset[k] - mus->l0[k];
+        const double stretch = stretch_of(mus, k, z);
         const double slope = stretch >= 0.0 ? mus->gain[k] * mus->rate[k] * growth[k] : 0.0;
         d[0][0] += slope * j[0] * j[0];
         d[0][1] += slope * j[0] * j[1];
@@ -226,10 +247,9 @@ segment_crossings(const Muscles *mus, const double *loc, const double *c, double
 {
     int count = 0;
     for (int m = 0; m < mus->count; m++) {
-        const double *j = mus->lever[m];
         double g[WIDTH], lo = INFINITY, hi = -INFINITY;
         for (int a = 0; a < WIDTH; a++) {
-            g[a] = j[0] * loc[2 * a] + j[1] * loc[2 * a + 1] + mus->offset[m] - mus->l0[m];
+            g[a] = stretch_of(mus, m, loc + 2 * a);
             lo = g[a] < lo ? g[a] : lo;
             hi = g[a] > hi ? g[a] : hi;
         }
@@ -283,7 +303,7 @@ add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][
          const double *loc, double w, double grad[LOCAL], double hess[LOCAL][LOCAL],
          double *record, int kept)
 {
-    double z[6], tau[2], d[2][6], second[MAX_MUSCLES], growth[MAX_MUSCLES];
+    double z[6], tau[2], growth[MAX_MUSCLES];
     Elbow e;
     if (kept) {             /* the node's state from the value pass at the same p */
         memcpy(z, record, 6 * sizeof(double));
@@ -306,6 +326,7 @@ add_node(int mode, const Arm *arm, const Muscles *mus, const double bas[ORDERS][
             memcpy(record + STATE, growth, (size_t)mus->count * sizeof(double));
         }
     }
+    double d[2][6], second[MAX_MUSCLES];
     const double cost = w * (tau[0] * tau[0] + tau[1] * tau[1]);
     if (mode == VALUE)
         return cost;
@@ -403,8 +424,24 @@ typedef struct {
 } Pass;
 
 /*
- * Segments from .. to - 1 of a pass, their sums added to grad and hess; returns their J.
- * grad and hess hold the variables from 2 from on (hess: width columns in band storage).
+ * Segments from .. to - 1 of a pass, with their own sums (grad and hess hold the variables
+ * from 2 from on; hess: width columns in band storage) and their own part of the trace
+ * (at, before room; tracing: still being kept).
+ */
+typedef struct {
+    const Call *call;
+    const Pass *pass;
+    Py_ssize_t from, to;
+    double *grad, *hess;
+    Py_ssize_t width;
+    double *trace;
+    Py_ssize_t at, room;
+    int tracing;
+    double cost;                /* their J, once passed */
+} Half;
+
+/*
+ * Add up a Half's segments into its sums, its J into cost.
  * Compiled twice, for AVX2 and for baseline x86-64, with everything it calls inlined
  * (flatten); the loader picks one for the CPU. Contraction stays off (-std=c99) and no
  * sum is reordered, so both give the same bits; AVX2 only widens the vector loops (the
@@ -413,21 +450,22 @@ typedef struct {
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && defined(__ELF__)
 __attribute__((target_clones("avx2", "default"), flatten))
 #endif
-static double
-segment_pass(const Call *call, const Pass *pass, Py_ssize_t from, Py_ssize_t to, double *grad,
-             double *hess, Py_ssize_t width, double *trace, Py_ssize_t *at_io, Py_ssize_t room,
-             int *tracing_io)
+static void
+segment_pass(Half *half)
 {
-    const Py_ssize_t first = 2 * from;
+    const Call *call = half->call;
+    const Pass *pass = half->pass;
+    double *grad = half->grad, *hess = half->hess, *trace = half->trace;
+    const Py_ssize_t width = half->width, room = half->room, first = 2 * half->from;
     const double *p = pass->p, *coef = pass->coef, *hs = pass->hs, *xg = pass->xg;
     const double *wg = pass->wg, *table = pass->table;
     const int nodes = pass->nodes, mode = pass->mode, kept = pass->kept;
     const Py_ssize_t stride = pass->stride;
     double cost = 0.0, xs[MAX_CROSSINGS + 2], bas[ORDERS][WIDTH];
     int ms[MAX_CROSSINGS];
-    Py_ssize_t at = *at_io;
-    int tracing = *tracing_io;
-    for (Py_ssize_t s = from; s < to; s++) {
+    Py_ssize_t at = half->at;
+    int tracing = half->tracing;
+    for (Py_ssize_t s = half->from; s < half->to; s++) {
         const double *loc = p + 2 * s, *c = coef + s * WIDTH * WIDTH, h = hs[s];
         /* Gauss nodes on the whole segment, or on each piece between crossings */
         int crossings;
@@ -484,9 +522,9 @@ segment_pass(const Call *call, const Pass *pass, Py_ssize_t from, Py_ssize_t to,
                 hess[(BAND + row - col) * width + 2 * s + col - first] += h_seg[row][col];
         }
     }
-    *at_io = at;
-    *tracing_io = tracing;
-    return cost;
+    half->at = at;
+    half->tracing = tracing;
+    half->cost = cost;
 }
 
 /*
@@ -497,26 +535,6 @@ segment_pass(const Call *call, const Pass *pass, Py_ssize_t from, Py_ssize_t to,
  * one thread (set_threads(1), REHAB_PLANNER_THREADS=1, one CPU) the halves run one after
  * the other: the same sums, the same bits.
  */
-typedef struct {
-    const Call *call;
-    const Pass *pass;
-    Py_ssize_t from, to;
-    double *grad, *hess;
-    Py_ssize_t width;
-    double *trace;
-    Py_ssize_t at, room;
-    int tracing;
-    double cost;
-} Half;
-
-static void
-run_half(Half *half)
-{
-    half->cost = segment_pass(half->call, half->pass, half->from, half->to, half->grad,
-                              half->hess, half->width, half->trace, &half->at, half->room,
-                              &half->tracing);
-}
-
 
 static struct {
     pthread_mutex_t lock;
@@ -546,28 +564,42 @@ relax(void)
 #endif
 }
 
+static int
+handed_over(void)
+{
+    return __atomic_load_n(&worker.task, __ATOMIC_ACQUIRE) != NULL;
+}
+
+static int
+worker_idle(void)
+{
+    return !__atomic_load_n(&worker.busy, __ATOMIC_ACQUIRE);
+}
+
+/* Poll until ready() for SPIN_TIME, then wait on signal (under the lock) until it is. */
+static void
+await(int (*ready)(void), pthread_cond_t *signal)
+{
+    const double until = now() + SPIN_TIME;
+    for (int i = 0; !ready(); i++) {
+        relax();
+        if ((i & 63) == 63 && now() > until) {
+            pthread_mutex_lock(&worker.lock);
+            while (!ready())
+                pthread_cond_wait(signal, &worker.lock);
+            pthread_mutex_unlock(&worker.lock);
+            return;
+        }
+    }
+}
+
 static void *
 worker_main(void *unused)
 {
     (void)unused;
     for (;;) {
-        Half *task = NULL;
-        const double until = now() + SPIN_TIME;
-        for (int i = 0; task == NULL; i++) {
-            task = __atomic_load_n(&worker.task, __ATOMIC_ACQUIRE);
-            if (task == NULL) {
-                relax();
-                if ((i & 63) == 63 && now() > until)
-                    break;
-            }
-        }
-        if (task == NULL) {
-            pthread_mutex_lock(&worker.lock);
-            while ((task = worker.task) == NULL)
-                pthread_cond_wait(&worker.wake, &worker.lock);
-            pthread_mutex_unlock(&worker.lock);
-        }
-        run_half(task);
+        await(handed_over, &worker.wake);
+        segment_pass(__atomic_load_n(&worker.task, __ATOMIC_ACQUIRE));
         pthread_mutex_lock(&worker.lock);
         __atomic_store_n(&worker.task, NULL, __ATOMIC_RELEASE);
         __atomic_store_n(&worker.busy, 0, __ATOMIC_RELEASE);
@@ -615,22 +647,6 @@ submit(Half *half)
     pthread_cond_signal(&worker.wake);
     pthread_mutex_unlock(&worker.lock);
     return 1;
-}
-
-/* Wait until the worker is done with the half it was handed. */
-static void
-wait_for_worker(void)
-{
-    const double until = now() + SPIN_TIME;
-    for (int i = 0; __atomic_load_n(&worker.busy, __ATOMIC_ACQUIRE); i++) {
-        relax();
-        if ((i & 63) == 63 && now() > until)
-            break;
-    }
-    pthread_mutex_lock(&worker.lock);
-    while (__atomic_load_n(&worker.busy, __ATOMIC_ACQUIRE))
-        pthread_cond_wait(&worker.finished, &worker.lock);
-    pthread_mutex_unlock(&worker.lock);
 }
 
 /* The second half's sums, zeroed: one buffer, grown as needed (calls hold the GIL). */
@@ -692,23 +708,21 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
         PyErr_SetString(PyExc_ValueError, "accumulate: no value pass kept to reuse");
         goto done;
     }
-    Py_ssize_t at = 1;                   /* the trace's next double */
-    int tracing = call.mode == VALUE && room > 0;
     const double *p = b[2].buf, *coef = b[3].buf, *hs = b[4].buf, *xg = b[5].buf;
     const double *wg = xg + nodes, *table = b[8].buf;
     double *grad = b[6].buf, *hess = b[7].buf;
     const int mode = call.mode;
     Pass pass = {p, coef, hs, xg, wg, table, nodes, mode, kept, stride};
-    double cost;
+    Half whole = {&call, &pass, 0, segments, grad, hess, size, trace, 1, room,
+                  mode == VALUE && room > 0, 0.0};
     if (segments < (split > 0 ? split : split_segments)) {
-        cost = segment_pass(&call, &pass, 0, segments, grad, hess, size, trace, &at, room,
-                            &tracing);
+        segment_pass(&whole);
     } else {
         /* Two halves side by side (the second on the worker thread, if there is one),
          * the second into its own sums, then added: the same bits either way. Each half
          * keeps its own part of the trace. */
         const Py_ssize_t half = segments / 2, lo2 = 2 * half, width = size - lo2;
-        const Py_ssize_t split = 1 + (room - 1) / 2;
+        const Py_ssize_t middle = 1 + (room - 1) / 2;       /* the second half's trace */
         double *g2 = NULL, *h2 = NULL;
         if (mode != VALUE) {
             if (scratch_for(width * (BAND + 2)) < 0)
@@ -716,16 +730,17 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
             g2 = scratch;
             h2 = scratch + width;
         }
-        Half second = {&call, &pass, half, segments, g2, h2, width, trace, split, room, tracing,
-                       0.0};
+        Half second = {&call, &pass, half, segments, g2, h2, width, trace, middle, room,
+                       whole.tracing, 0.0};
+        whole.to = half;
+        whole.room = middle;
         const int shared = submit(&second);
-        double c1 = segment_pass(&call, &pass, 0, half, grad, hess, size, trace, &at, split,
-                                 &tracing);
+        segment_pass(&whole);
         if (shared)
-            wait_for_worker();
+            await(worker_idle, &worker.finished);
         else
-            run_half(&second);
-        cost = c1 + second.cost;
+            segment_pass(&second);
+        whole.cost += second.cost;
         if (mode != VALUE) {
             for (Py_ssize_t i = 0; i < width; i++)
                 grad[lo2 + i] += g2[i];
@@ -733,12 +748,12 @@ accumulate(PyObject *Py_UNUSED(self), PyObject *args)
                 for (Py_ssize_t i = 0; i < width; i++)
                     hess[d * size + lo2 + i] += h2[d * width + i];
         }
-        tracing = tracing && second.tracing;
-        at = second.at;
+        whole.tracing = whole.tracing && second.tracing;
+        whole.at = second.at;
     }
     if (call.mode == VALUE && room > 0)
-        trace[0] = tracing ? (double)at : -1.0;
-    result = PyFloat_FromDouble(cost);
+        trace[0] = whole.tracing ? (double)whole.at : -1.0;
+    result = PyFloat_FromDouble(whole.cost);
 done:
     release(&call);
     return result;

@@ -119,6 +119,15 @@ def test_compiled_pass_matches_the_dynamics_model(seed, duration, with_muscles):
     assert np.max(np.abs(h_ref - gn_ref)) > 1e-6 * scale   # the curvature term counts
 
 
+def _record_argument(monkeypatch, index):
+    """Return the list that the compiled pass's argument ``index`` is appended to, call by call."""
+    seen = []
+    compiled = torque_cost._torque_kernel.accumulate
+    monkeypatch.setattr(torque_cost._torque_kernel, 'accumulate',
+                        lambda *args: seen.append(args[index]) or compiled(*args))
+    return seen
+
+
 @pytest.mark.parametrize('seed, duration', [(0, 1.2), (3, 3.0)])
 def test_an_exact_pass_after_a_value_pass_at_its_point_gives_the_same_bits(
         monkeypatch, seed, duration):
@@ -132,10 +141,7 @@ def test_an_exact_pass_after_a_value_pass_at_its_point_gives_the_same_bits(
     assert cost.quadrature.crossings(p)[0].size > 0
     fresh = cost.accumulate(torque_cost.EXACT, p)
     fresh_y = cost.accumulate(torque_cost.EXACT, q)
-    kept = []
-    compiled = torque_cost._torque_kernel.accumulate
-    monkeypatch.setattr(torque_cost._torque_kernel, 'accumulate',
-                        lambda *args: kept.append(args[11]) or compiled(*args))
+    kept = _record_argument(monkeypatch, 11)
     assert cost(x, 0)[0] == fresh[0]
     at_x = cost(x)
     assert kept[-1]
@@ -213,10 +219,7 @@ def test_only_long_reaches_split_their_short_passes(monkeypatch, duration, split
     # short reaches' ROS replies the worker's polling.
     rng = np.random.default_rng(8)
     attempt = _Attempt(random_problem(rng, True, duration), uniform(24))
-    calls = []
-    compiled = torque_cost._torque_kernel.accumulate
-    monkeypatch.setattr(torque_cost._torque_kernel, 'accumulate',
-                        lambda *args: calls.append(args[12]) or compiled(*args))
+    calls = _record_argument(monkeypatch, 12)
     attempt.cost(attempt.anchor, 0)
     attempt.cost(attempt.anchor)
     assert calls == [split, split]
