@@ -8,7 +8,7 @@
  * + (t_{i+p+1} - t) / (t_{i+p+1} - t_{i+1}) B_{i+1,p-1}.
  *
  * And knot insertion (Boehm): the control points of the same spline on a refined knot
- * vector, the warm start of each refinement.
+ * vector, the warm start of each refinement. And a plan's samples from its polynomials.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -183,6 +183,71 @@ done:
     return result;
 }
 
+/*
+ * A piecewise polynomial at times t: on segment k (starts[k] <= t < starts[k + 1], the
+ * last one closed), out[i][c] = sum_m coefs[k][m][c] x^m with x = (t - starts[k]) / h_k,
+ * by Horner; nan outside [starts[0], starts[N]]. Sorted times find their segment by
+ * walking on from the last one.
+ */
+static PyObject *
+evaluate(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer starts, coefs, times, out;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &starts, &coefs, &times, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double), n = starts.len / dsz - 1;
+    const Py_ssize_t samples = times.len / dsz;
+    const Py_ssize_t columns = n >= 1 ? coefs.len / dsz / (n * WIDTH) : 0;
+    if (n < 1 || columns < 1 || starts.len != (n + 1) * dsz
+        || coefs.len != n * WIDTH * columns * dsz || times.len != samples * dsz
+        || out.len != samples * columns * dsz) {
+        PyErr_SetString(PyExc_ValueError, "evaluate: starts (N + 1 doubles), coefs "
+                        "(N x 6 x C), times (n), out (n x C)");
+        goto done;
+    }
+    const double *b = starts.buf, *c = coefs.buf, *t = times.buf;
+    double *o = out.buf;
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 0; i < samples; i++, o += columns) {
+        const double u = t[i];
+        if (!(u >= b[0] && u <= b[n])) {
+            for (Py_ssize_t j = 0; j < columns; j++)
+                o[j] = Py_NAN;
+            continue;
+        }
+        if (u < b[k])
+            k = 0;
+        if (u >= b[k + 1]) {
+            /* bisect within [k, n - 1] for b[k] <= u < b[k + 1] (u = b[n]: the last) */
+            Py_ssize_t lo = k, hi = n - 1;
+            while (lo < hi) {
+                const Py_ssize_t mid = lo + (hi - lo + 1) / 2;
+                if (b[mid] <= u)
+                    lo = mid;
+                else
+                    hi = mid - 1;
+            }
+            k = lo;
+        }
+        const double x = (u - b[k]) / (b[k + 1] - b[k]);
+        const double *ck = c + k * WIDTH * columns;
+        for (Py_ssize_t j = 0; j < columns; j++) {
+            double v = ck[DEGREE * columns + j];
+            for (int m = DEGREE - 1; m >= 0; m--)
+                v = v * x + ck[m * columns + j];
+            o[j] = v;
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    PyBuffer_Release(&starts);
+    PyBuffer_Release(&coefs);
+    PyBuffer_Release(&times);
+    PyBuffer_Release(&out);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"polynomials", polynomials, METH_VARARGS,
      "polynomials(breaks, out): out[k][a][m], the x^m coefficient of B_{k+a} on segment k\n"
@@ -191,13 +256,16 @@ static PyMethodDef methods[] = {
      "refine(coarse, fine, points, out): out, the control points (M + 5, d) on the fine\n"
      "breaks of the spline with points (N + 5, d) on the coarse ones, by knot insertion;\n"
      "the fine breaks must contain the coarse ones."},
+    {"evaluate", evaluate, METH_VARARGS,
+     "evaluate(starts, coefs, times, out): out[i][c], the polynomial coefs[k][m][c] in the\n"
+     "local x of t_i's segment k on the breaks starts (s); nan outside them."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     .m_base = PyModuleDef_HEAD_INIT,
     .m_name = "_spline_kernel",
-    .m_doc = "Compiled Cox-de Boor recursion and knot insertion of solvers.spline.",
+    .m_doc = "Compiled Cox-de Boor recursion, knot insertion and evaluation of solvers.spline.",
     .m_size = -1,
     .m_methods = methods,
 };

@@ -17,7 +17,6 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.polynomial import legendre
 from rehab_traj_planner.solvers import _spline_kernel
-from scipy.interpolate import PPoly
 from scipy.linalg import get_lapack_funcs, LinAlgError
 
 DEGREE = 5
@@ -34,7 +33,7 @@ def uniform(segments):
 
 def split(breaks, which, parts):
     """Return the breaks with each segment in ``which`` cut into ``parts`` equal ones."""
-    b = np.asarray(breaks, dtype=float)
+    b = np.fromiter(breaks, float, len(breaks))
     cuts = np.ones(b.size - 1, dtype=int)
     cuts[[k for k in which if 0 <= k < cuts.size]] = parts
     seg = np.repeat(np.arange(cuts.size), cuts)
@@ -196,11 +195,8 @@ class QuinticPath:
         return out
 
     def piecewise(self, p, orders=3):
-        """Return q and its time derivatives (side by side, orders x 2) as a PPoly in t, s."""
-        # sum_j c_j x^j with x = (t - t_k) / h_k: c_j / h_k^j multiplies (t - t_k)^j.
-        c = self.packed(p, orders) / self.h[:, None, None] ** np.arange(WIDTH)[:, None]
-        return PPoly.construct_fast(np.ascontiguousarray(np.moveaxis(c[:, ::-1], 1, 0)),
-                                    self.starts, extrapolate=False)   # breaks: increasing
+        """Return q and its time derivatives (side by side, orders x 2) as a function of t, s."""
+        return Piecewise(self.starts, self.packed(p, orders))
 
     def velocity_rows(self):
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
@@ -209,6 +205,26 @@ class QuinticPath:
     def velocity_scale(self):
         """Return s with V_i = s_i (P_{i+1} - P_i) per joint, (N + 4,), 1/s."""
         return velocity_scale(self.breaks, self.tf)
+
+
+class Piecewise:
+    """
+    A piecewise polynomial in the local x of each segment, callable at times t (s).
+
+    ``coefs`` (N, 6 powers, C) on the segments between the N + 1 increasing
+    ``starts``; nan outside them. Compiled (_spline_kernel.evaluate).
+    """
+
+    def __init__(self, starts, coefs):
+        self.starts = np.ascontiguousarray(starts, dtype=float)
+        self.coefs = np.ascontiguousarray(coefs, dtype=float)
+
+    def __call__(self, t):
+        """Return the C values at each time: (..., C) for t of shape (...)."""
+        t = np.asarray(t, dtype=float)
+        out = np.empty(t.shape + (self.coefs.shape[2],))
+        _spline_kernel.evaluate(self.starts, self.coefs, np.ascontiguousarray(t).ravel(), out)
+        return out
 
 
 def _locate(starts, h, t):

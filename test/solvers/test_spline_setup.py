@@ -241,9 +241,10 @@ def test_the_compiled_rows_refuse_inconsistent_buffers():
 
 
 @pytest.mark.parametrize('index', range(len(BREAKS)))
-def test_the_motion_as_a_ppoly_is_the_b_spline_and_its_derivatives(index):
+def test_the_motion_as_piecewise_polynomials_is_the_b_spline_and_its_derivatives(index):
     # QuinticPath.piecewise, which plans are sampled with, against scipy's BSpline of the
-    # same control points on [0, 2.5 s], at random times, the breaks and both ends.
+    # same control points on [0, 2.5 s], at random times (unsorted), the breaks and both
+    # ends; nan outside, and any shape of times.
     from rehab_traj_planner.model.patient import NORMAL
     from rehab_traj_planner.model.postures import POSTURES
     from rehab_traj_planner.planning import reach_problem
@@ -258,3 +259,20 @@ def test_the_motion_as_a_ppoly_is_the_b_spline_and_its_derivatives(index):
     for m in range(3):
         want = spline.derivative(m)(t) if m else spline(t)
         assert np.max(np.abs(got[:, 2 * m:2 * m + 2] - want)) <= 1e-11 * np.abs(want).max()
+    outside = path.piecewise(p)(np.array([-1e-9, 2.5 + 1e-9, np.nan]))
+    assert outside.shape == (3, 6) and np.all(np.isnan(outside))
+    assert np.array_equal(path.piecewise(p)(t[:6].reshape(2, 3)), got[:6].reshape(2, 3, 6))
+    assert np.array_equal(path.piecewise(p, 1)(t[5]), got[5, :2])
+
+
+def test_the_evaluation_kernel_refuses_buffers_that_do_not_fit():
+    starts, coefs, t = np.array([0.0, 1.0, 2.0]), np.zeros((2, 6, 3)), np.zeros(4)
+    for args in ((starts[:1], coefs, t, np.empty((4, 3))),      # no segment
+                 (starts, coefs[:1], t, np.empty((4, 3))),      # one segment's coefs for two
+                 (starts, coefs, t, np.empty((4, 2))),          # out too narrow
+                 (starts, coefs, t[:3], np.empty((4, 3)))):     # out too long
+        with pytest.raises(ValueError):
+            _spline_kernel.evaluate(*args)
+    out = np.empty((4, 3))
+    _spline_kernel.evaluate(starts, coefs, t, out)
+    assert np.array_equal(out, np.zeros((4, 3)))
