@@ -167,7 +167,7 @@ def _check_corridor_passable(patient, start, goal):
 
 def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK, duration=None):
     """
-    Raise PlanningError if any sample leaves the safety envelope.
+    Raise PlanningError if any sample leaves the safety envelope; else return q's extremes.
 
     The envelope: the range of motion (by > slack), the speed limit, the
     excursion limit (by > slack) and the hand corridor (these two when set).
@@ -216,6 +216,7 @@ def _check_envelope(patient, q, qd, start, goal, slack=ROM_SLACK, duration=None)
                 f'the plan takes the hand {stray * 1e3:.1f} mm from the straight start-goal '
                 f"line, outside this patient's hand_corridor of "
                 f'{patient.hand_corridor * 1e3:.1f} mm')
+    return q_min, q_max
 
 
 def check_envelope(patient, t, q, qd, effort=None, qdd=None):
@@ -345,20 +346,22 @@ def plan_reach(start, goal, duration, patient=None, solver='fast', cost='torque'
     dense = np.linspace(0.0, duration, max(t.size, int(ENVELOPE_RATE * duration) + 1))
     q_all, qd_all, qdd_all = evaluate(np.concatenate((dense, t)))
     q_dense, qd_dense = q_all[:dense.size], qd_all[:dense.size]
-    _check_envelope(patient, q_dense, qd_dense, start, goal, duration=duration)
+    extremes = _check_envelope(patient, q_dense, qd_dense, start, goal, duration=duration)
     q, qd, qdd = (v[dense.size:].copy() for v in (q_all, qd_all, qdd_all))
     # Exact rest at the ends, as a trajectory controller requires.
     q[0], q[-1], qd[0], qd[-1] = start, goal, 0.0, 0.0
     # The published samples: inside but for round-off, which alone is put on the bound
     # (no clip that could hide a larger excess from a test).
-    _check_envelope(patient, q, qd, start, goal, slack=ROM_ROUND_OFF, duration=duration)
+    extremes += _check_envelope(patient, q, qd, start, goal, slack=ROM_ROUND_OFF,
+                                duration=duration)
     lower, upper = patient.rom_lower, patient.rom_upper
     q = np.where((q < lower) & (q >= lower - ROM_ROUND_OFF), lower, q)
     q = np.where((q > upper) & (q <= upper + ROM_ROUND_OFF), upper, q)
     tau = inverse_dynamics(patient.arm, q, qd, qdd, patient.muscles)
     hand = forward_kinematics(patient.arm, q)
     speed = hand_speed(patient.arm, q, qd)
-    metrics, detour = movement_report(t, hand, speed, np.vstack((q_dense, q)), start, goal)
+    # The overshoot of the dense and the published samples: their extremes decide it.
+    metrics, detour = movement_report(t, hand, speed, np.stack(extremes), start, goal)
     return Plan(t=t, q=q, qd=qd, qdd=qdd, tau=tau, hand=hand, speed=speed, cost=float(value),
                 iterations=int(iterations), converged=True, solve_time=solve_time,
                 metrics=metrics, solver=solver, cost_name=cost,
