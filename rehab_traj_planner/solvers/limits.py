@@ -112,7 +112,7 @@ class LinearLimits(_Rows):
         speed = np.full(2, np.inf) if vmax is None else vmax * (1.0 - SPEED_MARGIN)
         # Bound per (joint, position or velocity, upper or lower side).
         bound = np.array([[[upper[j], lower[j]], [speed[j], -speed[j]]] for j in range(2)])
-        rows = _linear_rows(path.count, path.fixed, tuple(np.isfinite(bound).ravel()))
+        rows = _linear_rows(path.count, path.fixed, tuple(np.isfinite(bound).ravel().tolist()))
         self.cols, self.segment = rows.cols, rows.segment
         self.group, self.point, self.sign = rows.bound, rows.point, rows.sign
         self.path = path
@@ -149,10 +149,9 @@ class LinearLimits(_Rows):
         speed, joint = ((group >> 1) & 1) == 1, group >> 2   # (joint, position or speed, side)
         place = greville(path.breaks, path.tf)[i]
         place[speed] = greville(path.breaks, path.tf, 1)[i[speed]]
-        seg, local = path.locate(place)
-        q, qd = path.values(path.full(x), seg, path.basis(seg, local, 2))
-        curve = np.where(speed, qd[np.arange(seg.size), joint], q[np.arange(seg.size), joint])
-        return self.limit[rows] - slack[rows] - self.sign[rows] * curve, seg
+        motion = path.piecewise(path.full(x), 2)(place)      # q, then qd, per joint
+        curve = motion[np.arange(place.size), 2 * speed + joint]
+        return self.limit[rows] - slack[rows] - self.sign[rows] * curve, path.locate(place)[0]
 
 
 class CorridorLimits(_Rows):
@@ -376,6 +375,8 @@ class Limits:
             if isinstance(part, LinearLimits):
                 slack = part.slack(x)
                 tight = np.flatnonzero(slack < tol)
+                if tight.size == 0:
+                    break
                 gap, seg = part.hull_gaps(x, tight, slack)
                 return multipliers[rows][tight] * np.maximum(gap, 0.0), seg
         return np.zeros(0), np.zeros(0, dtype=int)

@@ -39,9 +39,10 @@ def cuts(attempt, x, multipliers, value, around, *, stretch=False, crossings=Fal
     """
     path = attempt.path
     binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
-    junction = binding != np.roll(binding, 1)
-    junction[0] = False
-    junction |= np.roll(junction, -1)
+    change = binding[1:] != binding[:-1]        # between segments k and k + 1
+    junction = np.zeros(path.segments, dtype=bool)
+    junction[1:] = change                       # the segments on both sides of each change
+    junction[:-1] |= change
     whole = binding if (stretch and np.sum(binding) <= REFINE_BINDING) else False
     seg = np.concatenate((np.flatnonzero(junction | whole),
                           hull_costly(attempt, x, multipliers, value)))
@@ -125,8 +126,8 @@ def rough(path, p):
     resolution on sweep seeds 10, 11, 21, 33 and 40 from 68 of 577 to 27
     (cut in every plan: 22, but the paper's reaches then take two solves).
     """
-    c = path.polynomials(p, 1)[0]
-    fifth = 120.0 * c[:, DEGREE, :] / path.h[:, None] ** DEGREE     # rad/s^5, per segment
+    top = (path.coef[:, None, :, DEGREE] @ path.windows(p))[:, 0]   # x^5 coefficients
+    fifth = 120.0 * top / path.h[:, None] ** DEGREE                  # rad/s^5, per segment
     h = np.minimum(path.h[1:], path.h[:-1])
     at_knot = np.max(h[:, None] ** 4 * np.abs(np.diff(fifth, axis=0)), axis=1)
     strain = np.zeros(path.segments)
