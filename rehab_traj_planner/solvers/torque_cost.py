@@ -35,15 +35,27 @@ def quadrature_nodes(problem):
     return SLOW_NODES if problem.duration >= SLOW_REACH else NODES
 
 
+_PACKED = {}    # (id(arm), id(muscles)) -> (arm, muscles, packed): both frozen, and held here
+
+
 def kernel_model(problem):
     """Pack the arm (alpha, beta, delta, B) and the muscles' eq. (10, 12) rows for the kernel."""
-    arm = problem.arm
+    arm, mus = problem.arm, problem.muscles
+    key = (id(arm), id(mus))
+    known = _PACKED.get(key)
+    if known is not None and known[0] is arm and known[1] is mus:
+        return known[2]              # a plan makes several attempts on the same arm
     packed_arm = np.array([arm.alpha, arm.beta, arm.delta, *arm.damping_matrix.ravel()])
-    if not problem.muscles_active:
-        return packed_arm, _EMPTY
-    mus = problem.muscles
-    gain, rate = force_scales(mus.l0, mus.f0, mus.k_sh)
-    return packed_arm, np.column_stack((mus.jacobian, mus.offset, mus.l0, gain, rate))
+    rows = np.empty((0, 6))
+    if problem.muscles_active:
+        gain, rate = force_scales(mus.l0, mus.f0, mus.k_sh)
+        rows = np.column_stack((mus.jacobian, mus.offset, mus.l0, gain, rate))
+    for packed in (packed_arm, rows):
+        packed.setflags(write=False)
+    if len(_PACKED) >= 16:
+        _PACKED.clear()
+    _PACKED[key] = (arm, mus, (packed_arm, rows))
+    return packed_arm, rows
 
 
 class _Nodes:
