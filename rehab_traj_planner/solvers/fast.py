@@ -23,8 +23,8 @@ from rehab_traj_planner.solvers.limits import box, CorridorLimits, KinkLimits, L
 from rehab_traj_planner.solvers.problem import CORRIDOR_SLACK, JointSolution, \
     minimum_jerk_motion, minimum_jerk_profile, TIME_LIMIT_MESSAGE
 from rehab_traj_planner.solvers.riding import merged, onto_slack_side, riding_stretches
-from rehab_traj_planner.solvers.spline import BAND, greville, inserted, \
-    interpolate, QuinticPath, split, uniform, WIDTH
+from rehab_traj_planner.solvers.spline import BAND, fixed_points, greville, inserted, \
+    interpolate, QuinticPath, split, uniform, velocity_scale, WIDTH
 from rehab_traj_planner.solvers.torque_cost import TorqueCost
 
 SEGMENT_TIME = 0.05       # s between knots
@@ -80,9 +80,14 @@ def _cruise_guess(path):
 
 def _cruise_steps(path):
     """Return P_{i+1} - P_i per unit velocity control point, 0 where V_i is fixed at rest."""
-    d = path.velocity_scale()
+    return _steps_at_unit_speed(path.breaks, path.tf, path.fixed)
+
+
+def _steps_at_unit_speed(breaks, duration, fixed):
+    """_cruise_steps of a path on these breaks with ``fixed`` points at each end."""
+    d = velocity_scale(breaks, duration)
     free = np.zeros(d.size, dtype=bool)
-    free[path.fixed - 1:path.count - path.fixed] = True
+    free[fixed - 1:d.size + 1 - fixed] = True
     return np.where(free, 1.0 / d, 0.0)
 
 
@@ -187,11 +192,11 @@ def _speed_breaks(problem, segments):
     j = int(np.argmax(need))
     if problem.duration <= need[j] * (1.0 + 1e-6):
         raise _too_fast(problem, j, f'above {need[j]:.3f} s')
-    zero = problem.boundary_acceleration == 'zero'
+    fixed = fixed_points(problem.boundary_acceleration == 'zero')
     for cuts in range(END_GRADING + 1):
         if cuts:
             breaks = split(breaks, {0, len(breaks) - 2}, refinement.LOCAL_SPLIT)
-        capacity = np.sum(_cruise_steps(QuinticPath(problem, breaks, zero)))   # s per rad/s
+        capacity = np.sum(_steps_at_unit_speed(breaks, problem.duration, fixed))   # s per rad/s
         if np.all(need < capacity * (1.0 - 1e-6)):
             return breaks
     shortest = problem.duration - capacity + need[j]

@@ -100,6 +100,11 @@ def unit_basis(breaks, x, orders):
     return out
 
 
+def fixed_points(zero_acceleration):
+    """Return the control points fixed at each end: rest (2), and zero acceleration (3)."""
+    return 3 if zero_acceleration else 2
+
+
 class QuinticPath:
     """The joint paths of one problem: N segments, control points P (N + 5, 2)."""
 
@@ -111,7 +116,7 @@ class QuinticPath:
         self.starts = self.tf * np.asarray(breaks)
         self.h = np.diff(self.starts)                               # segment lengths, s
         self.count = self.segments + DEGREE
-        self.fixed = 3 if zero_acceleration else 2
+        self.fixed = fixed_points(zero_acceleration)
         self.coef = segment_polynomials(breaks)
         self._local = np.arange(WIDTH)
         self._inner = slice(self.fixed, self.count - self.fixed)
