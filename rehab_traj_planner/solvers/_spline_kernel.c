@@ -184,6 +184,56 @@ done:
 }
 
 /*
+ * Per segment k the power-basis coefficients in the local x of q and its first
+ * orders - 1 time derivatives: out[k][j][2 m + c] for x^j of d^m q_c / dt^m, from the
+ * control points p (N + 5, 2) and the basis polynomials coef (N, 6, 6); higher powers 0.
+ * d/dt of sum c_j x^j is sum j c_j x^(j-1) / h_k.
+ */
+static PyObject *
+packed(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer coef, lengths, points, out;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &coef, &lengths, &points, &out))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t dsz = (Py_ssize_t)sizeof(double), n = lengths.len / dsz;
+    const Py_ssize_t orders = n >= 1 ? out.len / dsz / (n * WIDTH * 2) : 0;
+    if (n < 1 || orders < 1 || orders > WIDTH || lengths.len != n * dsz
+        || coef.len != n * WIDTH * WIDTH * dsz || points.len != (n + DEGREE) * 2 * dsz
+        || out.len != n * WIDTH * 2 * orders * dsz) {
+        PyErr_SetString(PyExc_ValueError, "packed: coef (N x 6 x 6), h (N), p (N + 5, 2), "
+                        "out (N x 6 x 2 orders, orders <= 6)");
+        goto done;
+    }
+    const double (*c)[WIDTH][WIDTH] = coef.buf;
+    const double *h = lengths.buf, *pts = points.buf;
+    const Py_ssize_t cols = 2 * orders;
+    double *o = out.buf;
+    for (Py_ssize_t k = 0; k < n; k++, o += WIDTH * cols) {
+        const double *pk = pts + 2 * k;
+        for (int j = 0; j < WIDTH; j++)
+            for (int d = 0; d < 2; d++) {
+                double v = 0.0;
+                for (int a = 0; a < WIDTH; a++)
+                    v += c[k][a][j] * pk[2 * a + d];
+                o[j * cols + d] = v;
+            }
+        for (Py_ssize_t m = 1; m < orders; m++)
+            for (int j = 0; j < WIDTH; j++)
+                for (int d = 0; d < 2; d++)
+                    o[j * cols + 2 * m + d] = j + m < WIDTH
+                        ? o[(j + 1) * cols + 2 * (m - 1) + d] * ((double)(j + 1) / h[k]) : 0.0;
+    }
+    result = Py_NewRef(Py_None);
+done:
+    PyBuffer_Release(&coef);
+    PyBuffer_Release(&lengths);
+    PyBuffer_Release(&points);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/*
  * A piecewise polynomial at times t: on segment k (starts[k] <= t < starts[k + 1], the
  * last one closed), out[i][c] = sum_m coefs[k][m][c] x^m with x = (t - starts[k]) / h_k,
  * by Horner; nan outside [starts[0], starts[N]]. Sorted times find their segment by
@@ -256,6 +306,9 @@ static PyMethodDef methods[] = {
      "refine(coarse, fine, points, out): out, the control points (M + 5, d) on the fine\n"
      "breaks of the spline with points (N + 5, d) on the coarse ones, by knot insertion;\n"
      "the fine breaks must contain the coarse ones."},
+    {"packed", packed, METH_VARARGS,
+     "packed(coef, h, p, out): out[k][j][2 m + c], the x^j coefficient of d^m q_c / dt^m on\n"
+     "segment k of the spline with control points p (N + 5, 2); orders = out's columns / 2."},
     {"evaluate", evaluate, METH_VARARGS,
      "evaluate(starts, coefs, times, out): out[i][c], the polynomial coefs[k][m][c] in the\n"
      "local x of t_i's segment k on the breaks starts (s); nan outside them."},

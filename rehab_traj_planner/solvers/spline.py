@@ -177,26 +177,15 @@ class QuinticPath:
         """
         return (stacked @ self.windows(p)).reshape(-1, orders, 2)
 
-    def polynomials(self, p, orders=3):
+    def packed(self, p, orders=3):
         """
         Return per segment the power-basis coefficients in x of q and its time derivatives.
 
-        A list over the order m of (N, 6 - m, 2) arrays.
+        Side by side: (N, 6 powers, orders x 2), column 2 m + j for d^m q_j / dt^m
+        (the higher powers 0). Compiled (_spline_kernel.packed).
         """
-        loc = self.local_points(p, np.arange(self.segments))      # (N, 6 points, 2)
-        c = np.swapaxes(self.coef, 1, 2) @ loc
-        out = [c]
-        for m in range(1, orders):
-            # d/dt of sum c_k x^k is sum k c_k x^(k-1) / h.
-            c = c[:, 1:] * (np.arange(1, c.shape[1])[None, :, None] / self.h[:, None, None])
-            out.append(c)
-        return out
-
-    def packed(self, p, orders=3):
-        """Return the polynomials of all orders side by side: (N, 6 powers, orders x 2)."""
-        out = np.zeros((self.segments, WIDTH, 2 * orders))
-        for m, c in enumerate(self.polynomials(p, orders)):
-            out[:, :c.shape[1], 2 * m:2 * m + 2] = c          # the higher powers zero
+        out = np.empty((self.segments, WIDTH, 2 * orders))
+        _spline_kernel.packed(self.coef, self.h, np.ascontiguousarray(p, dtype=float), out)
         return out
 
     def piecewise(self, p, orders=3):
