@@ -265,7 +265,7 @@ def test_the_motion_as_piecewise_polynomials_is_the_b_spline_and_its_derivatives
     assert np.array_equal(path.piecewise(p, 1)(t[5]), got[5, :2])
 
 
-def test_the_evaluation_kernel_refuses_buffers_that_do_not_fit():
+def test_the_polynomial_kernels_refuse_buffers_that_do_not_fit():
     starts, coefs, t = np.array([0.0, 1.0, 2.0]), np.zeros((2, 6, 3)), np.zeros(4)
     for args in ((starts[:1], coefs, t, np.empty((4, 3))),      # no segment
                  (starts, coefs[:1], t, np.empty((4, 3))),      # one segment's coefs for two
@@ -276,3 +276,10 @@ def test_the_evaluation_kernel_refuses_buffers_that_do_not_fit():
     out = np.empty((4, 3))
     _spline_kernel.evaluate(starts, coefs, t, out)
     assert np.array_equal(out, np.zeros((4, 3)))
+    coef, h, p = np.zeros((2, 6, 6)), np.ones(2), np.zeros((7, 2))
+    for args in ((coef, h, p[:6], np.empty((2, 6, 2))),        # a control point short
+                 (coef[:1], h, p, np.empty((2, 6, 2))),        # one segment's basis for two
+                 (coef, h, p, np.empty((2, 6, 14))),           # orders above 6
+                 (coef, h, p, np.empty((2, 6, 3)))):           # an odd column count
+        with pytest.raises(ValueError):
+            _spline_kernel.packed(*args)
