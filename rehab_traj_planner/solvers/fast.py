@@ -39,6 +39,9 @@ REFINE_PASSES = 2         # knots cut where the plan needs them (solvers.refinem
 #                           re-detected after each re-solve, this many times at most,
 EXTRA_PASSES = 2          # ... then up to this many more, each a level deeper, while the
 REFINE_CHANGE = 1e-4      # ... last pass moved J by over this share
+GRADED_PASSES = 4         # ... or this many for a reach whose end segments are graded for its
+#                           speed bound (its grading takes levels: with 2, sweep seed 612 #110,
+#                           0.19 s, ended 4.4e-3 above its double resolution)
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
 END_GRADING = 12          # times the end segments may be cut for a reach near its speed bound
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture
@@ -50,7 +53,8 @@ PROJECT_ITERATIONS = 5    # ... when it pulls an interior-point step back into t
 WARM_MARGIN = 0.002       # ... there and for warm starts, this share inside the radius
 WARM_MU = 1e-4            # initial barrier weight (relative) from a warm start
 RIDE_ITERATIONS = 60      # a first fine solve this long is searched for muscles riding l0
-RIDE_CONVERGED = 20       # ... and one that converged after this many iterations too
+RIDE_CONVERGED = 20       # ... and one that converged after this many iterations too,
+RIDE_CROSSINGS = 16       # ... or whose path crosses l0 more often than this
 JOINTS = ('shoulder', 'elbow')
 
 
@@ -569,9 +573,9 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
         # A solve that converged slowly may have crept along l0 too: its refined knots
         # would creep again, so its riding stretches are held as well if that costs no J.
         slow = ok and solver.iterations - begun >= RIDE_CONVERGED
-        # So does one whose path crosses l0 too often for its crossings to be refined.
+        # So may one whose path crosses l0 often.
         crossed = ok and (fine.cost.quadrature.crossings(fine.path.full(x))[0].size
-                          > refinement.CROSSING_REFINE_MAX)
+                          > RIDE_CROSSINGS)
         riding = _riding(fine, x) if message == 'joined' or slow or crossed else ()
         if riding:
             # Crept along l0: hold those stretches slack (smooth), here and on refined knots.
@@ -586,21 +590,20 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
                 else:
                     _use(solver, fine, WARM_MU)
         known, reached = x, solver.tol     # the latest solution on fine's knots, its tol
-        # A reach near its limits resolves its junctions slowly: more passes while J moves
-        # (and its crossings again where they alone move it).
+        # A reach near its limits resolves its junctions slowly: more passes while J moves,
+        # its crossings cut again too (also where a limit binds: a goal on its bound does).
         change, unrefined = math.inf, fine.path.breaks
-        for k in range(REFINE_PASSES + EXTRA_PASSES):
+        passes = REFINE_PASSES + (GRADED_PASSES if graded else EXTRA_PASSES)
+        for k in range(passes):
             moving = change > REFINE_CHANGE * abs(value)
             if not ok or (k >= REFINE_PASSES and not moving):
                 break
             if k == REFINE_PASSES - 1:
                 solver.tol, solver.locating = tol, False
             before = fine
-            again = 'unbound' if moving else False
-            fine, *solved = _refine(fine, x, solver, stretch=k == 0,
-                                    crossings=True if k == 0 else again,
+            fine, *solved = _refine(fine, x, solver, stretch=k == 0, crossings=k == 0 or moving,
                                     depth=max(REFINE_PASSES, k + 1), unrefined=unrefined,
-                                    deepest=REFINE_PASSES + EXTRA_PASSES)
+                                    deepest=passes)
             if fine is before:
                 break
             if not solved[2]:

@@ -365,11 +365,11 @@ class Limits:
 
     def hull_costs(self, x, multipliers, tol):
         """
-        Return lambda times the hull gap of each binding linear row, and the row's segment.
+        Return lambda times the hull gap of each linear row with slack below tol, and its segment.
 
-        A row binds with slack below tol. To first order, the product is the J the row's
-        convex hull holds up (LinearLimits.hull_gaps); a row with more slack has a
-        multiplier of about mu / slack, negligible.
+        To first order, the product is the J the row's convex hull holds up
+        (LinearLimits.hull_gaps); a row far from its bound has a multiplier of
+        about mu / slack, negligible.
         """
         for part, rows in zip(self.sets, self._slices):
             if isinstance(part, LinearLimits):

@@ -13,8 +13,10 @@ from rehab_traj_planner.solvers.spline import DEGREE, split
 LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
 ROUGHNESS = 0.05          # ... and in ROUGH_SPLIT where h^4 |jump of q^(5)| at a knot exceeds
 ROUGH_SPLIT = 2           # ... this share of the reach's mean joint speed (rough)
-CROSSING_REFINE_MAX = 16  # ... and around l0 crossings if there are no more than this
+CROSSING_REFINE_MAX = 32  # ... and around l0 crossings if there are no more than this
 HULL_SHARE = 1e-6         # ... and around rows whose convex hull holds J up by over this share
+HULL_SLACK = 1e-3         # ... of the rows with less slack than this (at a loose solve a row
+#                           about to bind has more than BINDING_SLACK, its multiplier decides)
 REFINE_BINDING = 24       # ... and on the first pass a whole binding stretch of up to 24 segments
 BINDING_SLACK = 1e-4      # a row with less slack than this binds (its junctions are refined)
 
@@ -30,8 +32,7 @@ def cuts(attempt, x, multipliers, value, around, *, stretch=False, crossings=Fal
     around each junction, with ``stretch`` a whole short binding stretch,
     around rows whose convex hull is costly (hull_costly; ``multipliers`` of
     the rows at x, None if unknown, and J = ``value``), and with ``crossings``
-    around the crossings ('unbound': only if no limit binds, where nothing
-    but they move J). No segment is cut below 1 / LOCAL_SPLIT^depth of the one
+    around the crossings. No segment is cut below 1 / LOCAL_SPLIT^depth of the one
     of the ``unrefined`` breaks it lies in (the largest segment if None), nor
     below 1 / LOCAL_SPLIT^deepest of the largest. Strained segments (rough) are
     halved only where the plan is re-solved anyway: a plan with no junction or
@@ -46,10 +47,6 @@ def cuts(attempt, x, multipliers, value, around, *, stretch=False, crossings=Fal
     whole = binding if (stretch and np.sum(binding) <= REFINE_BINDING) else False
     seg = np.concatenate((np.flatnonzero(junction | whole),
                           hull_costly(attempt, x, multipliers, value)))
-    if crossings == 'unbound':
-        # (A riding stretch held slack is no limit.)
-        crossings = not any(np.any(part.slack(x) < BINDING_SLACK)
-                            for part in attempt.limits.sets if part is not attempt.kinks)
     p = path.full(x)
     if crossings:
         crossing = attempt.cost.quadrature.crossings(p)[0]
@@ -103,7 +100,7 @@ def hull_costly(attempt, x, multipliers, value):
     """
     if multipliers is None:
         return np.empty(0, dtype=int)
-    cost, seg = attempt.limits.hull_costs(x, multipliers, BINDING_SLACK)
+    cost, seg = attempt.limits.hull_costs(x, multipliers, HULL_SLACK)
     return seg[cost > HULL_SHARE * abs(value)]
 
 
