@@ -451,7 +451,8 @@ def test_short_reaches_are_refined_around_l0_crossings(seed, case):
 def test_a_path_crossing_l0_too_often_to_refine_is_held_slack_and_refined():
     # Sweep seed 70 #62, a 17.7 s reach with two tight muscles: its first fine solve
     # converged in 17 iterations (below fast.RIDE_CONVERGED) with 18 crossings of l0 (over
-    # refinement.CROSSING_REFINE_MAX), so nothing was refined: 8.9e-5 above its double
+    # the then CROSSING_REFINE_MAX, now fast.RIDE_CROSSINGS), so nothing was refined: 8.9e-5
+    # above its double
     # resolution. Its riding stretches are now searched and held, and it is refined.
     _assert_within_its_double_resolution(*sweep_cases(70, 150)[62][1:])
 
@@ -465,6 +466,22 @@ def test_reaches_at_their_limits_are_refined_until_their_cost_settles(seed, case
     # range inside the elbow's binding stretch (no junction: the touching row's convex
     # hull held J up by 2.9e-5), and a 14 s tightness reach whose crossings moved on the
     # second pass.
+    _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
+
+
+@pytest.mark.parametrize('seed, case', [(377, 16), (380, 82), (15, 11), (372, 80), (612, 110),
+                                        (373, 89)])
+def test_reaches_from_or_to_their_bounds_are_refined_to_their_double_resolution(seed, case):
+    # Sweep reaches (unseen seeds) 1.5e-5 to 4.4e-3 above the same problem at double
+    # resolution, each with a joint starting or ending on its range or speed limit:
+    # 377 #16 (0.38 s): its speed row was 1.7e-4 from its bound in the loose solve, over
+    #   BINDING_SLACK, so the row's convex hull was not weighed (refinement.HULL_SLACK);
+    # 380 #82 (6.4 s) and 15 #11 (10.2 s): an end on its bound binds, so their l0 crossings
+    #   were not cut again on the second pass;
+    # 372 #80 (13.9 s): 19 crossings, over the former CROSSING_REFINE_MAX of 16;
+    # 612 #110 (0.19 s) and 373 #89 (0.37 s), within 5e-4 and 8e-5 of their speed bound:
+    #   the grading of their end segments took the levels the refinement had
+    #   (fast.GRADED_PASSES).
     _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
 
 
