@@ -39,9 +39,11 @@ REFINE_PASSES = 2         # knots cut where the plan needs them (solvers.refinem
 #                           re-detected after each re-solve, this many times at most,
 EXTRA_PASSES = 2          # ... then up to this many more, each a level deeper, while the
 REFINE_CHANGE = 1e-4      # ... last pass moved J by over this share
-GRADED_PASSES = 4         # ... or this many for a reach whose end segments are graded for its
-#                           speed bound (its grading takes levels: with 2, sweep seed 612 #110,
-#                           0.19 s, ended 4.4e-3 above its double resolution)
+GRADED_PASSES = 6         # ... or this many for a reach whose end segments are graded for its
+#                           speed bound (the grading takes levels): with 4, 4 of the 221 such
+#                           plans of sweep seeds 371-720 ended over 1e-5 of their double
+#                           resolution (to 1.2e-3), with 5 one, with 6 none; with 2, seed 612
+#                           #110 (0.19 s) 4.4e-3
 LOCATE_TOL = 1e-7         # tolerance of the solves before the last refinement
 END_GRADING = 12          # times the end segments may be cut for a reach near its speed bound
 PARK_SHARE = 0.25         # share of the duration spent moving to and from the parking posture

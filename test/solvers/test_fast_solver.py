@@ -470,7 +470,7 @@ def test_reaches_at_their_limits_are_refined_until_their_cost_settles(seed, case
 
 
 @pytest.mark.parametrize('seed, case', [(377, 16), (380, 82), (15, 11), (372, 80), (612, 110),
-                                        (373, 89)])
+                                        (373, 89), (496, 32)])
 def test_reaches_from_or_to_their_bounds_are_refined_to_their_double_resolution(seed, case):
     # Sweep reaches (unseen seeds) 1.5e-5 to 4.4e-3 above the same problem at double
     # resolution, each with a joint starting or ending on its range or speed limit:
@@ -479,9 +479,9 @@ def test_reaches_from_or_to_their_bounds_are_refined_to_their_double_resolution(
     # 380 #82 (6.4 s) and 15 #11 (10.2 s): an end on its bound binds, so their l0 crossings
     #   were not cut again on the second pass;
     # 372 #80 (13.9 s): 19 crossings, over the former CROSSING_REFINE_MAX of 16;
-    # 612 #110 (0.19 s) and 373 #89 (0.37 s), within 5e-4 and 8e-5 of their speed bound:
-    #   the grading of their end segments took the levels the refinement had
-    #   (fast.GRADED_PASSES).
+    # 612 #110 (0.19 s), 373 #89 (0.37 s) and 496 #32 (0.34 s), within 5e-4, 8e-5 and 6e-5
+    #   of their speed bound: the grading of their end segments took the levels the
+    #   refinement had (fast.GRADED_PASSES; 496 #32 needs 6).
     _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
 
 
