@@ -593,7 +593,10 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
                     _use(solver, fine, WARM_MU)
         known, reached = x, solver.tol     # the latest solution on fine's knots, its tol
         # A reach near its limits resolves its junctions slowly: more passes while J moves,
-        # its crossings cut again too (also where a limit binds: a goal on its bound does).
+        # its crossings cut again too (also where a limit binds: a goal on its bound does;
+        # but where the corridor binds, not: its solves on more knots creep along the
+        # corridor's edge, seed 25 #15 of the corridor sweep 147 -> 552 ms for 4e-9 of J).
+        again = 'unbound' if problem.hand_corridor > 0.0 else True
         change, unrefined = math.inf, fine.path.breaks
         passes = REFINE_PASSES + (GRADED_PASSES if graded else EXTRA_PASSES)
         for k in range(passes):
@@ -603,7 +606,8 @@ def solve_fast(problem, *, segments=None, max_iterations=800, tol=1e-8, deadline
             if k == REFINE_PASSES - 1:
                 solver.tol, solver.locating = tol, False
             before = fine
-            fine, *solved = _refine(fine, x, solver, stretch=k == 0, crossings=k == 0 or moving,
+            fine, *solved = _refine(fine, x, solver, stretch=k == 0,
+                                    crossings=True if k == 0 else moving and again,
                                     depth=max(REFINE_PASSES, k + 1), unrefined=unrefined,
                                     deepest=passes)
             if fine is before:

@@ -32,11 +32,12 @@ def cuts(attempt, x, multipliers, value, around, *, stretch=False, crossings=Fal
     around each junction, with ``stretch`` a whole short binding stretch,
     around rows whose convex hull is costly (hull_costly; ``multipliers`` of
     the rows at x, None if unknown, and J = ``value``), and with ``crossings``
-    around the crossings. No segment is cut below 1 / LOCAL_SPLIT^depth of the one
-    of the ``unrefined`` breaks it lies in (the largest segment if None), nor
-    below 1 / LOCAL_SPLIT^deepest of the largest. Strained segments (rough) are
-    halved only where the plan is re-solved anyway: a plan with no junction or
-    crossing (the paper's normal-arm reaches) keeps its one solve.
+    around the crossings ('unbound': only if no limit binds). No segment is cut
+    below 1 / LOCAL_SPLIT^depth of the one of the ``unrefined`` breaks it lies in
+    (the largest segment if None), nor below 1 / LOCAL_SPLIT^deepest of the
+    largest. Strained segments (rough) are halved only where the plan is re-solved
+    anyway: a plan with no junction or crossing (the paper's normal-arm reaches)
+    keeps its one solve.
     """
     path = attempt.path
     binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
@@ -47,6 +48,10 @@ def cuts(attempt, x, multipliers, value, around, *, stretch=False, crossings=Fal
     whole = binding if (stretch and np.sum(binding) <= REFINE_BINDING) else False
     seg = np.concatenate((np.flatnonzero(junction | whole),
                           hull_costly(attempt, x, multipliers, value)))
+    if crossings == 'unbound':
+        # (A riding stretch held slack is no limit.)
+        crossings = not any(np.any(part.slack(x) < BINDING_SLACK)
+                            for part in attempt.limits.sets if part is not attempt.kinks)
     p = path.full(x)
     if crossings:
         crossing = attempt.cost.quadrature.crossings(p)[0]

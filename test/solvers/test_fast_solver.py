@@ -485,6 +485,28 @@ def test_reaches_from_or_to_their_bounds_are_refined_to_their_double_resolution(
     _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
 
 
+def test_where_the_corridor_binds_later_passes_do_not_cut_the_crossings(monkeypatch):
+    # Cut again on the second pass of seed 25 #15 of the corridor sweep (5.6 s), its
+    # crossings added three segments to cut, and the solve on those knots crept along the
+    # corridor's edge (199 iterations against 114) for 4e-9 of J. Elsewhere they are cut on
+    # every pass (the goal of sweep seed 380 #82 lies on its range: a limit always binds).
+    from rehab_traj_planner.paper.bench import corridor_cases
+    from rehab_traj_planner.solvers import refinement
+    asked, cuts = [], refinement.cuts
+
+    def recording(*args, **kwargs):
+        asked.append(kwargs.get('crossings'))
+        return cuts(*args, **kwargs)
+    monkeypatch.setattr(refinement, 'cuts', recording)
+    patient, start, goal, duration = corridor_cases(25, 60)[15]
+    plan_reach(start, goal, duration, patient)
+    assert asked[0] is True and len(asked) >= 2 and all(a == 'unbound' for a in asked[1:])
+    asked.clear()
+    _, patient, start, goal, duration = sweep_cases(380, 150)[82]
+    plan_reach(start, goal, duration, patient)
+    assert len(asked) >= 2 and all(a is True for a in asked)
+
+
 # J of the 18 paper reaches by the global-polynomial solver at 40 terms (README,
 # "Reference costs of the 18 paper reaches"), an independent discretisation.
 POLYNOMIAL_COSTS = {
