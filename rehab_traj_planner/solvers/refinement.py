@@ -13,6 +13,8 @@ from rehab_traj_planner.solvers.spline import DEGREE, split
 LOCAL_SPLIT = 4           # segments around limit junctions are cut in 4
 ROUGHNESS = 0.05          # ... and in ROUGH_SPLIT where h^4 |jump of q^(5)| at a knot exceeds
 ROUGH_SPLIT = 2           # ... this share of the reach's mean joint speed (rough)
+STRAIN_ALONE = 250        # ... where the plan is re-solved anyway, or where one knot strains
+#                           this many times more (the paper's reaches strain up to 165 times)
 CROSSING_REFINE_MAX = 32  # ... and around l0 crossings if there are no more than this
 HULL_SHARE = 1e-6         # ... and around rows whose convex hull holds J up by over this share
 HULL_SLACK = 1e-3         # ... of the rows with less slack than this (at a loose solve a row
@@ -36,8 +38,8 @@ def cuts(attempt, x, multipliers, value, around, *, stretch=False, crossings=Fal
     below 1 / LOCAL_SPLIT^depth of the one of the ``unrefined`` breaks it lies in
     (the largest segment if None), nor below 1 / LOCAL_SPLIT^deepest of the
     largest. Strained segments (rough) are halved only where the plan is re-solved
-    anyway: a plan with no junction or crossing (the paper's normal-arm reaches)
-    keeps its one solve.
+    anyway, or where a knot strains STRAIN_ALONE times more: a plan with no junction
+    or crossing (the paper's normal-arm reaches) keeps its one solve.
     """
     path = attempt.path
     binding = attempt.limits.binding(x, path.segments, BINDING_SLACK)
@@ -69,8 +71,9 @@ def cuts(attempt, x, multipliers, value, around, *, stretch=False, crossings=Fal
         # (J tends to the free ends' as they shrink; README, "Zero end accelerations").
         coarse &= ~ramps(path, unrefined)
     around = around | set(seg[coarse[seg]].tolist())
-    strained = rough(path, p)
-    halved = sorted(set(strained[coarse[strained]].tolist()) - around) if around else []
+    strained, severe = rough(path, p)
+    resolved = around or severe
+    halved = sorted(set(strained[coarse[strained]].tolist()) - around) if resolved else []
     return around, halved
 
 
@@ -123,10 +126,13 @@ def rough(path, p):
     q^(5) is constant on each segment of a quintic spline; where it jumps at a
     knot, h^4 |jump| estimates the velocity error of the spline near it (what a
     finer knot vector adds there). Segments beside knots where that exceeds
-    ROUGHNESS x the reach's mean joint speed are returned. Cut in two where a
-    plan is refined anyway, they bring plans over 1e-5 of their double
-    resolution on sweep seeds 10, 11, 21, 33 and 40 from 68 of 577 to 27
-    (cut in every plan: 22, but the paper's reaches then take two solves).
+    ROUGHNESS x the reach's mean joint speed are returned, and whether one
+    exceeds STRAIN_ALONE times that. Cut in two where a plan is refined anyway,
+    they bring plans over 1e-5 of their double resolution on sweep seeds 10, 11,
+    21, 33 and 40 from 68 of 577 to 27 (cut in every plan: 22, but the paper's
+    reaches then take two solves); cut where a knot strains 250 times more, two
+    plans of unseen seeds (651 #113, 937 #68, 447 and 354 times, no junction and
+    no crossing) come within 1e-5.
     """
     top = (path.coef[:, None, :, DEGREE] @ path.windows(p))[:, 0]   # x^5 coefficients
     fifth = 120.0 * top / path.h[:, None] ** DEGREE                  # rad/s^5, per segment
@@ -136,4 +142,5 @@ def rough(path, p):
     strain[1:] = at_knot
     strain[:-1] = np.maximum(strain[:-1], at_knot)
     speed = max(float(np.max(np.abs(p[-1] - p[0]))) / path.tf, 1e-3)
-    return np.flatnonzero(strain > ROUGHNESS * speed)
+    return np.flatnonzero(strain > ROUGHNESS * speed), \
+        bool(np.max(strain) > STRAIN_ALONE * ROUGHNESS * speed)

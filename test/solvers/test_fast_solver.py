@@ -485,6 +485,30 @@ def test_reaches_from_or_to_their_bounds_are_refined_to_their_double_resolution(
     _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
 
 
+@pytest.mark.parametrize('seed, case', [(651, 113), (937, 68)])
+def test_a_plan_straining_far_more_than_the_paper_reaches_is_refined_for_it(seed, case):
+    # Unseen sweep reaches (2.9 and 12.3 s) with no junction and no crossing, 1.0e-5 and
+    # 1.4e-5 above their double resolution: a knot strained 447 and 354 times ROUGHNESS of
+    # the mean joint speed, but strained segments were cut only in plans re-solved anyway
+    # (refinement.STRAIN_ALONE).
+    _assert_within_its_double_resolution(*sweep_cases(seed, 150)[case][1:])
+
+
+def test_the_paper_reaches_on_the_normal_arm_keep_their_one_solve(monkeypatch):
+    # Their knots strain up to 136 times ROUGHNESS of the mean speed, under STRAIN_ALONE,
+    # and nothing else needs cutting: no refined knots, one solve each.
+    from rehab_traj_planner.solvers import refinement
+    refined, original = [], refinement.refined_breaks
+
+    def recording(*args):
+        refined.append(args)
+        return original(*args)
+    monkeypatch.setattr(refinement, 'refined_breaks', recording)
+    for start, goal in TABLE5_DURATIONS:
+        solve_fast(problem_of(start, goal, NORMAL))
+    assert refined == []
+
+
 def test_where_the_corridor_binds_later_passes_do_not_cut_the_crossings(monkeypatch):
     # Cut again on the second pass of seed 25 #15 of the corridor sweep (5.6 s), its
     # crossings added three segments to cut, and the solve on those knots crept along the
