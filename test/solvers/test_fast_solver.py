@@ -472,8 +472,9 @@ def test_reaches_at_their_limits_are_refined_until_their_cost_settles(seed, case
 @pytest.mark.parametrize('seed, case', [(377, 16), (380, 82), (15, 11), (372, 80), (612, 110),
                                         (373, 89), (496, 32)])
 def test_reaches_from_or_to_their_bounds_are_refined_to_their_double_resolution(seed, case):
-    # Sweep reaches (unseen seeds) 1.5e-5 to 4.4e-3 above the same problem at double
-    # resolution, each with a joint starting or ending on its range or speed limit:
+    # Sweep reaches (but 15 #11, of seeds no rule had been tuned on) 1.5e-5 to 4.4e-3 above
+    # the same problem at double resolution, each with a joint starting or ending on its
+    # range or speed limit:
     # 377 #16 (0.38 s): its speed row was 1.7e-4 from its bound in the loose solve, over
     #   BINDING_SLACK, so the row's convex hull was not weighed (refinement.HULL_SLACK);
     # 380 #82 (6.4 s) and 15 #11 (10.2 s): an end on its bound binds, so their l0 crossings
