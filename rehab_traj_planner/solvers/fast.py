@@ -79,18 +79,17 @@ def _joint_guess(path):
 def _cruise_guess(path):
     """Equal velocity control points between the fixed ones: the slowest peak speed."""
     problem = path.problem
-    steps = _cruise_steps(path)
+    steps = _cruise_steps(path.breaks, path.tf, path.fixed)
     cum = np.concatenate(([0.0], np.cumsum(steps)))
     return path.free_of(problem.start + np.outer(cum / cum[-1], problem.goal - problem.start))
 
 
-def _cruise_steps(path):
-    """Return P_{i+1} - P_i per unit velocity control point, 0 where V_i is fixed at rest."""
-    return _steps_at_unit_speed(path.breaks, path.tf, path.fixed)
+def _cruise_steps(breaks, duration, fixed):
+    """
+    Return P_{i+1} - P_i per unit velocity control point, 0 where V_i is fixed at rest.
 
-
-def _steps_at_unit_speed(breaks, duration, fixed):
-    """_cruise_steps of a path on these breaks with ``fixed`` points at each end."""
+    Of a path on these breaks with ``fixed`` control points at each end.
+    """
     d = velocity_scale(breaks, duration)
     free = np.zeros(d.size, dtype=bool)
     free[fixed - 1:d.size + 1 - fixed] = True
@@ -202,7 +201,7 @@ def _speed_breaks(problem, segments):
     for cuts in range(END_GRADING + 1):
         if cuts:
             breaks = split(breaks, {0, len(breaks) - 2}, refinement.LOCAL_SPLIT)
-        capacity = np.sum(_steps_at_unit_speed(breaks, problem.duration, fixed))   # s per rad/s
+        capacity = np.sum(_cruise_steps(breaks, problem.duration, fixed))   # s per rad/s
         if np.all(need < capacity * (1.0 - 1e-6)):
             return breaks
     shortest = problem.duration - capacity + need[j]

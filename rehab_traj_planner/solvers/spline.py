@@ -196,10 +196,6 @@ class QuinticPath:
         """Return D with the velocity control points V = D P per joint, (N + 4, N + 5), 1/s."""
         return velocity_matrix(self.breaks, self.tf)
 
-    def velocity_scale(self):
-        """Return s with V_i = s_i (P_{i+1} - P_i) per joint, (N + 4,), 1/s."""
-        return velocity_scale(self.breaks, self.tf)
-
 
 class Piecewise:
     """
